@@ -1,0 +1,74 @@
+"""Convex hull of points sorted by angle around a viewpoint at the origin.
+
+Points sorted by angle around the origin form a polygon that is star-shaped from the
+origin (once the origin itself is inserted into an angular gap of pi or more). A
+reflex vertex of such a polygon is never a hull vertex, so every reflex vertex can be
+dropped at once, vectorised, until none is left; what remains is the convex hull.
+Each pass is a few numpy calls; passes needed grow with the nesting depth of
+concavities, not with the point count, which is what makes this faster than Qhull
+on flipped scans. A hidden chain that is locally convex (a wall in a pillar's
+shadow) loses only its end vertex per pass, so after ``MAX_PASSES`` passes the
+remaining candidates go to Qhull: the result is the same, the worst case bounded.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from realm_swarm.arraytypes import FloatArray, IntArray
+
+ORIGIN = -1
+"""Index used for the origin (viewpoint) in the returned vertex list."""
+
+ComplexArray = np.ndarray
+
+MAX_PASSES = 32
+
+
+def star_hull_2d(points: FloatArray, angles: FloatArray) -> IntArray:
+    """Hull vertex indices (K,), counter-clockwise, of ``points`` (N, 2) plus the origin.
+
+    ``angles`` (N,) [rad] must be the points' polar angles, strictly increasing. The
+    origin appears as ``ORIGIN`` when it is a hull vertex. Collinear points are not
+    vertices (as in Qhull's output).
+    """
+    idx, _ = star_hull_complex(points[:, 0] + 1j * points[:, 1], angles)
+    return idx
+
+
+def star_hull_complex(z: ComplexArray, angles: FloatArray) -> tuple[IntArray, ComplexArray]:
+    """``star_hull_2d`` on complex points z = x + iy (N,); returns indices and vertices."""
+    n = z.shape[0]
+    idx = np.arange(n, dtype=np.intp)
+    if n >= 2:
+        gaps = np.empty(n)
+        gaps[:-1] = angles[1:] - angles[:-1]
+        gaps[-1] = angles[0] + 2.0 * np.pi - angles[-1]
+        widest = int(np.argmax(gaps))
+        if gaps[widest] >= np.pi:
+            # The viewpoint is on the hull: put it where the polygon opens.
+            idx = np.insert(idx, widest + 1, ORIGIN)
+            z = np.insert(z, widest + 1, 0.0)
+    else:
+        idx = np.array([0, ORIGIN], dtype=np.intp)
+        z = np.append(z, 0.0)
+    for _ in range(MAX_PASSES):
+        if idx.shape[0] <= 3:
+            return idx, z
+        ring = np.concatenate((z[-1:], z, z[:1]))
+        edges = ring[1:] - ring[:-1]
+        # Turn at each vertex: Im(conj(incoming) * outgoing) > 0 is a left (convex) turn.
+        convex = (edges[:-1].conjugate() * edges[1:]).imag > 0.0
+        if np.count_nonzero(convex) == convex.shape[0]:
+            return idx, z
+        idx = idx[convex]
+        z = z[convex]
+    # Qhull on the survivors (plus the origin, already among them or strictly inside).
+    pts = np.column_stack((np.append(z.real, 0.0), np.append(z.imag, 0.0)))
+    order = ConvexHull(pts).vertices  # counter-clockwise in 2D
+    ring_idx = np.append(idx, ORIGIN)[order]
+    start = int(np.argmin(np.where(ring_idx == ORIGIN, np.iinfo(np.intp).max, ring_idx)))
+    ring_idx = np.roll(ring_idx, -start)  # keep the angular order the callers expect
+    ring_z = np.append(z, 0.0)[order][np.arange(start, start + order.shape[0]) % order.shape[0]]
+    return ring_idx, ring_z

@@ -1,0 +1,1 @@
+"""The simulator process: worlds, lidar, physics, ground truth and the radio model."""

@@ -1,0 +1,169 @@
+import numpy as np
+import pytest
+
+from realm_swarm import synthetic
+from realm_swarm.connectivity import connectivity_velocity, fiedler, lambda2_gradient
+from realm_swarm.edges import EdgeParams, Neighbour, RobotSnapshot, adjacency_matrix, edge_row
+from realm_swarm.frames import check_rotation, gradient_to_world, rot2, rot3_zyx, to_body
+from realm_swarm.visibility import VisibleRegion
+
+from .helpers import MAX_RANGE, RADIUS
+
+PARAMS = EdgeParams(comm_min_m=4.0, comm_max_m=9.0, los_min=0.2, los_max=40.0)
+
+
+def _robot_at(scene, position, yaw, beams=360):
+    body = -np.pi + np.arange(beams) * (2 * np.pi / beams)
+    world = body + yaw
+    ranges = synthetic.cast_rays(scene, position, np.column_stack((np.cos(world), np.sin(world))), MAX_RANGE)
+    region = VisibleRegion.from_scan(ranges, body, MAX_RANGE, RADIUS)
+    dists = ranges
+    k = int(np.argmin(dists))
+    obstacle = position + dists[k] * np.array([np.cos(world[k]), np.sin(world[k])])
+    return RobotSnapshot(position, rot2(yaw), region, obstacle)
+
+
+def _team(seed, n=5):
+    rng = np.random.default_rng(seed)
+    scene = synthetic.random_scene(rng, half_size=10.0, pillars=3)
+    robots = []
+    while len(robots) < n:
+        p = rng.uniform(-6, 6, 2)
+        clear = synthetic.cast_rays(scene, p, np.array([[np.cos(t), np.sin(t)] for t in np.linspace(0, 6.28, 72)]), 5)
+        if clear.min() > 1.5 and all(np.linalg.norm(p - r.position) > 1.5 for r in robots):
+            robots.append(_robot_at(scene, p, rng.uniform(-np.pi, np.pi)))
+    return robots
+
+
+def _moved(robots, i, delta):
+    """Robot i displaced, every region left where it was built (frozen in the world)."""
+    out = list(robots)
+    r = robots[i]
+    out[i] = RobotSnapshot(r.position + delta, r.rotation, r.region, r.obstacle, region_origin=r.position)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_edge_gradient_matches_finite_differences_of_the_weights(seed):
+    robots = _team(seed)
+    weights, grads = adjacency_matrix(robots, PARAMS)
+    np.testing.assert_allclose(weights, weights.T, rtol=1e-9, atol=1e-12)
+    h = 1e-6
+    checked = 0
+    for i in range(len(robots)):
+        fd = np.zeros((len(robots), 2))
+        for d in range(2):
+            e = np.zeros(2)
+            e[d] = h
+            plus, _ = adjacency_matrix(_moved(robots, i, e), PARAMS)
+            minus, _ = adjacency_matrix(_moved(robots, i, -e), PARAMS)
+            fd[:, d] = (plus[i] - minus[i]) / (2 * h)
+        for j in range(len(robots)):
+            if j == i or weights[i, j] == 0:
+                continue
+            checked += 1
+            err = np.linalg.norm(grads[i, j] - fd[j]) / max(np.linalg.norm(fd[j]), 1e-9)
+            assert err < 1e-5 or np.linalg.norm(grads[i, j] - fd[j]) < 1e-9, (i, j, grads[i, j], fd[j])
+    assert checked > 0
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_small_step_along_connectivity_velocity_increases_lambda2(seed):
+    for attempt in range(20):  # the first connected random team from this seed
+        robots = _team(seed * 100 + attempt)
+        weights, grads = adjacency_matrix(robots, PARAMS)
+        lam, v2 = fiedler(weights)
+        if lam > 0.0:
+            break
+    assert lam > 0.0
+    improved = 0
+    for i in range(len(robots)):
+        nbrs = np.flatnonzero(weights[i] > 0)
+        u_c = connectivity_velocity(lambda2_gradient(grads[i, nbrs], v2[i], v2[nbrs]), lam, 0.05)
+        if np.linalg.norm(u_c) < 1e-9:
+            continue
+        step = 1e-4 * u_c / np.linalg.norm(u_c)
+        after, _ = fiedler(adjacency_matrix(_moved(robots, i, step), PARAMS)[0])
+        assert after > lam
+        improved += 1
+    assert improved > 0
+
+
+def test_los_gradient_goes_through_the_neighbours_region_only():
+    from realm_swarm.weights import beta_los, fusion
+
+    a, b = _team(3, n=2)
+    nb = Neighbour(b.position, b.rotation, b.region, 1.0)
+    params = EdgeParams(comm_min_m=20.0, comm_max_m=25.0, coll_min_m=0.1, coll_max_m=0.2, los_min=0.2, los_max=40.0)
+    row = edge_row(a.position, a.rotation, a.region, [nb], params)
+    assert row.alpha[0] == 1.0 and row.gamma[0] == 1.0  # only beta varies here
+    d_ji, g_body = b.region.los_distance(to_body(a.position, b.position, b.rotation))
+    d_ij, _ = a.region.los_distance(to_body(b.position, a.position, a.rotation))
+    f, _, df_dji = fusion(d_ij, d_ji, params.fusion_c)
+    _, dbeta = beta_los(f, params.los_min, params.los_max, params.k_s)
+    assert 0 < row.beta[0] < 1
+    np.testing.assert_allclose(row.gradient[0], dbeta * df_dji * (b.rotation @ g_body), rtol=1e-12)
+
+
+def test_edge_row_rejects_coincident_robots_and_bad_values():
+    robots = _team(1, n=2)
+    a, b = robots
+    with pytest.raises(ValueError, match="coincides"):
+        edge_row(a.position, a.rotation, a.region, [Neighbour(a.position.copy(), b.rotation, b.region, 1.0)], PARAMS)
+    with pytest.raises(ValueError, match="position"):
+        edge_row(np.array([np.nan, 0.0]), a.rotation, a.region, [], PARAMS)
+    with pytest.raises(ValueError, match="gamma"):
+        edge_row(a.position, a.rotation, a.region, [Neighbour(b.position, b.rotation, b.region, float("nan"))], PARAMS)
+    with pytest.raises(ValueError, match="los_min"):
+        EdgeParams(los_min=5.0, los_max=4.0)
+    with pytest.raises(ValueError, match="fusion"):
+        EdgeParams(fusion="avg")  # type: ignore[arg-type]
+
+
+def test_softmin_and_dstar_variants_run_and_differ():
+    robots = _team(2, n=3)
+    base, _ = adjacency_matrix(robots, PARAMS)
+    soft, _ = adjacency_matrix(robots, EdgeParams(**{**PARAMS.__dict__, "fusion": "softmin"}))
+    dstar, _ = adjacency_matrix(robots, EdgeParams(**{**PARAMS.__dict__, "distance": "dstar"}))
+    assert np.all(soft <= base + 1e-12)  # softmin lower-bounds the fused value
+    assert not np.allclose(dstar, base)
+
+
+def test_frames_round_trip_in_2d_and_3d():
+    rot = rot3_zyx(0.4, -0.2, 0.9)
+    check_rotation("rotation", rot, 3)
+    origin = np.array([1.0, 2.0, 3.0])
+    p = np.array([4.0, -1.0, 0.5])
+    body = to_body(p, origin, rot)
+    np.testing.assert_allclose(rot @ body + origin, p)
+    # chain rule: f(q) = w . R^T (q - o) has world gradient R w
+    w = np.array([0.3, -0.7, 0.2])
+    np.testing.assert_allclose(gradient_to_world(w, rot), rot @ w)
+    with pytest.raises(ValueError, match="rotation"):
+        check_rotation("rotation", np.diag([1.0, 1.0, -1.0]), 3)
+    np.testing.assert_allclose(rot2(np.pi / 2) @ np.array([1.0, 0.0]), [0.0, 1.0], atol=1e-15)
+
+
+def test_3d_edge_gradient_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    half = np.array([8.0, 6.0, 2.0])
+    robots = []
+    for pos, angles in [((0.0, 0.0, 0.0), (0.3, 0.0, 0.1)), ((2.5, 1.0, 0.3), (-0.6, 0.1, 0.0))]:
+        pos = np.array(pos)
+        cloud, _ = synthetic.box_room_cloud(rng, 3000, half - np.abs(pos), np.zeros((0, 2, 3)), MAX_RANGE)
+        rot = rot3_zyx(*angles)
+        region = VisibleRegion.from_points(cloud @ rot, MAX_RANGE, RADIUS)  # world -> body: R^T p
+        robots.append(RobotSnapshot(pos, rot, region))
+    params = EdgeParams(comm_min_m=1.0, comm_max_m=6.0, los_min=0.2, los_max=40.0)
+    weights, grads = adjacency_matrix(robots, params)
+    assert weights[0, 1] > 0
+    h = 1e-6
+    fd = np.zeros(3)
+    for d in range(3):
+        e = np.zeros(3)
+        e[d] = h
+        fd[d] = (
+            adjacency_matrix(_moved(robots, 0, e), params)[0][0, 1]
+            - adjacency_matrix(_moved(robots, 0, -e), params)[0][0, 1]
+        ) / (2 * h)
+    np.testing.assert_allclose(grads[0, 1], fd, rtol=1e-5, atol=1e-9)
