@@ -42,14 +42,15 @@ def _time_us(fn: Callable[[], object], min_total_s: float = 0.2, repeats: int = 
     return float(np.median(samples))
 
 
-def _scan_case(beams: int, rng: np.random.Generator) -> tuple[list[str], list[float]]:
-    scene = synthetic.random_scene(rng, half_size=12.0, pillars=8)
+def _scan_case(beams: int, pillars: int, rng: np.random.Generator) -> tuple[list[str], list[float]]:
+    scene = synthetic.random_scene(rng, half_size=12.0, pillars=pillars)
     ranges, angles = synthetic.scan(scene, np.zeros(2), beams, MAX_RANGE)
     ours = _time_us(lambda: VisibleRegion.from_scan(ranges, angles, MAX_RANGE, FLIP_RADIUS))
     pts = np.column_stack((ranges * np.cos(angles), ranges * np.sin(angles)))
     flipped = np.vstack((spherical_flip(pts, FLIP_RADIUS), np.zeros((1, 2))))
     qhull = _time_us(lambda: ConvexHull(flipped))
-    return [f"region from {beams}-beam scan", "scipy ConvexHull on the flipped points"], [ours, qhull]
+    where = f"{pillars} pillars" if pillars else "bare room"
+    return [f"region, {beams}-beam scan, {where}", "scipy ConvexHull on the flipped points"], [ours, qhull]
 
 
 def run(print_fn: Callable[[str], None] = print) -> dict[str, float]:
@@ -58,10 +59,10 @@ def run(print_fn: Callable[[str], None] = print) -> dict[str, float]:
     rows: list[tuple[str, float, str, float | None, str]] = []
     results: dict[str, float] = {}
 
-    for beams, target in ((360, "<= 100 us, >= 2x"), (1440, "")):
-        (name, base_name), (ours, qhull) = _scan_case(beams, rng)
+    for beams, pillars, target in ((360, 0, "<= 100 us, >= 2x"), (360, 8, "<= 100 us, >= 2x"), (1440, 8, "")):
+        (name, base_name), (ours, qhull) = _scan_case(beams, pillars, rng)
         rows.append((name, ours, base_name, qhull, target))
-        results[f"region_{beams}_us"], results[f"qhull_{beams}_us"] = ours, qhull
+        results[f"region_{beams}_{pillars}_us"], results[f"qhull_{beams}_{pillars}_us"] = ours, qhull
 
     boxes = np.array([[[2.0, -1.0, -1.5], [3.0, 1.0, 1.0]], [[-4.0, 2.0, -1.5], [-3.0, 3.5, 0.5]]])
     cloud, _ = synthetic.box_room_cloud(rng, 30_000, np.array([8.0, 6.0, 1.5]), boxes, MAX_RANGE)
@@ -104,6 +105,7 @@ def run(print_fn: Callable[[str], None] = print) -> dict[str, float]:
     results["connectivity_velocity_us"] = cv
 
     print_fn(f"{'benchmark':<40} {'ours [us]':>10}  {'baseline':<40} {'base [us]':>10} {'ratio':>7}  target")
+    print_fn("(ratio = baseline / ours; > 1 means ours is faster)")
     for name, ours, base_name, base, target in rows:
         base_s = f"{base:10.1f}" if base is not None else " " * 10
         ratio = f"{base / ours:6.2f}x" if base is not None else " " * 7

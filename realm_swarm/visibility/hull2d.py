@@ -6,9 +6,14 @@ reflex vertex of such a polygon is never a hull vertex, so every reflex vertex c
 dropped at once, vectorised, until none is left; what remains is the convex hull.
 Each pass is a few numpy calls; passes needed grow with the nesting depth of
 concavities, not with the point count, which is what makes this faster than Qhull
-on flipped scans. A hidden chain that is locally convex (a wall in a pillar's
-shadow) loses only its end vertex per pass, so after ``MAX_PASSES`` passes the
-remaining candidates go to Qhull: the result is the same, the worst case bounded.
+on flipped scans.
+
+A hidden chain that is locally convex (a wall in a pillar's shadow) would lose only
+its end vertex per pass. So each pass also follows the tangent from the vertex beside
+every reflex vertex (the occluder) across the next ``WINDOW`` vertices: everything
+angularly between the occluder and its tangent point lies inside the triangle they
+span with the viewpoint, hence inside the hull, and goes in the same pass. After
+``MAX_PASSES`` passes the survivors go to Qhull (same result, bounded worst case).
 """
 
 from __future__ import annotations
@@ -24,6 +29,9 @@ ORIGIN = -1
 ComplexArray = np.ndarray
 
 MAX_PASSES = 32
+WINDOW = 48
+MAX_TANGENT_ROWS = 24
+TANGENT_AFTER = 3
 
 
 def star_hull_2d(points: FloatArray, angles: FloatArray) -> IntArray:
@@ -53,7 +61,7 @@ def star_hull_complex(z: ComplexArray, angles: FloatArray) -> tuple[IntArray, Co
     else:
         idx = np.array([0, ORIGIN], dtype=np.intp)
         z = np.append(z, 0.0)
-    for _ in range(MAX_PASSES):
+    for passes in range(MAX_PASSES):
         if idx.shape[0] <= 3:
             return idx, z
         ring = np.concatenate((z[-1:], z, z[:1]))
@@ -62,8 +70,15 @@ def star_hull_complex(z: ComplexArray, angles: FloatArray) -> tuple[IntArray, Co
         convex = (edges[:-1].conjugate() * edges[1:]).imag > 0.0
         if np.count_nonzero(convex) == convex.shape[0]:
             return idx, z
-        idx = idx[convex]
-        z = z[convex]
+        reflex = np.flatnonzero(~convex)
+        keep = convex
+        n = z.shape[0]
+        if passes >= TANGENT_AFTER and n > 8 and reflex.shape[0] <= MAX_TANGENT_ROWS:  # only long chains left
+            keep = keep & ~_shadowed(z, reflex)
+            mirrored = _shadowed(z[::-1].conjugate(), n - 1 - reflex)
+            keep = keep & ~mirrored[::-1]
+        idx = idx[keep]
+        z = z[keep]
     # Qhull on the survivors (plus the origin, already among them or strictly inside).
     pts = np.column_stack((np.append(z.real, 0.0), np.append(z.imag, 0.0)))
     order = ConvexHull(pts).vertices  # counter-clockwise in 2D
@@ -72,3 +87,32 @@ def star_hull_complex(z: ComplexArray, angles: FloatArray) -> tuple[IntArray, Co
     ring_idx = np.roll(ring_idx, -start)  # keep the angular order the callers expect
     ring_z = np.append(z, 0.0)[order][np.arange(start, start + order.shape[0]) % order.shape[0]]
     return ring_idx, ring_z
+
+
+def _shadowed(z: ComplexArray, reflex: IntArray) -> np.ndarray:
+    """Vertices hidden by the forward tangent from the vertex before each reflex vertex.
+
+    ``z`` (N,) counter-clockwise around the origin, ``reflex`` indices of reflex
+    vertices. From occluder P = z[i - 1] the tangent point T is the vertex, among the
+    next ``WINDOW``, whose direction from P turns furthest clockwise; every vertex
+    between P and T is left of P -> T, so inside triangle (0, P, T).
+    """
+    n = z.shape[0]
+    width = min(WINDOW, n - 2)
+    occluder = (reflex - 1) % n
+    p = z[occluder]
+    usable = p != 0  # the viewpoint itself cannot be an occluder here
+    occluder, p = occluder[usable], p[usable]
+    hidden = np.zeros(n, dtype=bool)
+    if occluder.shape[0] == 0:
+        return hidden
+    window = (occluder[:, None] + np.arange(1, width + 1)[None, :]) % n
+    # Direction from P relative to P's counter-clockwise tangent i P / |P|.
+    rel = (z[window] - p[:, None]) * (-1j * p.conjugate() / np.abs(p))[:, None]
+    turn = np.angle(rel)
+    t = np.argmin(turn, axis=1)
+    tangent = z[window[np.arange(window.shape[0]), t]]
+    valid = (p.conjugate() * tangent).imag > 0.0  # P -> T spans less than pi
+    between = (np.arange(width)[None, :] < t[:, None]) & valid[:, None]
+    hidden[window[between]] = True
+    return hidden

@@ -39,3 +39,17 @@ def test_star_hull_qhull_fallback_gives_same_hull(monkeypatch):
     monkeypatch.setattr(hull2d, "MAX_PASSES", 1)
     fallback = star_hull_2d(pts, ang)
     assert fallback.tolist() == expected.tolist()
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_star_hull_matches_qhull_on_flipped_cluttered_scans(seed):
+    # Pillar shadows leave long locally-convex hidden chains: the tangent step's case.
+    from realm_swarm import synthetic
+    from realm_swarm.visibility.augment import scan_polar
+
+    rng = np.random.default_rng(seed)
+    scene = synthetic.random_scene(rng, half_size=12.0, pillars=8)
+    ranges, angles = synthetic.scan(scene, rng.uniform(-1, 1, 2), 1440 if seed % 2 else 360, 30.0)
+    ang, rho = scan_polar(ranges, angles, 30.0)
+    flipped = np.column_stack(((300 - rho) * np.cos(ang), (300 - rho) * np.sin(ang)))
+    assert set(star_hull_2d(flipped, ang).tolist()) == _qhull_vertices(flipped)
