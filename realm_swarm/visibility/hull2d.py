@@ -9,8 +9,10 @@ concavities, not with the point count, which is what makes this faster than Qhul
 on flipped scans.
 
 A hidden chain that is locally convex (a wall in a pillar's shadow) would lose only
-its end vertex per pass. So each pass also follows the tangent from the vertex beside
-every reflex vertex (the occluder) across the next ``WINDOW`` vertices: everything
+its end vertex per pass. So from pass ``TANGENT_AFTER`` on, once at most
+``MAX_TANGENT_ROWS`` reflex vertices remain (long chains, not bulk noise), a pass also
+follows the tangent from the vertex beside each reflex vertex (the occluder) across
+the next ``WINDOW`` vertices: everything
 angularly between the occluder and its tangent point lies inside the triangle they
 span with the viewpoint, hence inside the hull, and goes in the same pass. After
 ``MAX_PASSES`` passes the survivors go to Qhull (same result, bounded worst case).
@@ -73,7 +75,7 @@ def star_hull_complex(z: ComplexArray, angles: FloatArray) -> tuple[IntArray, Co
         reflex = np.flatnonzero(~convex)
         keep = convex
         n = z.shape[0]
-        if passes >= TANGENT_AFTER and n > 8 and reflex.shape[0] <= MAX_TANGENT_ROWS:  # only long chains left
+        if passes >= TANGENT_AFTER and n > 8 and reflex.shape[0] <= MAX_TANGENT_ROWS:
             keep = keep & ~_shadowed(z, reflex)
             mirrored = _shadowed(z[::-1].conjugate(), n - 1 - reflex)
             keep = keep & ~mirrored[::-1]
@@ -84,9 +86,8 @@ def star_hull_complex(z: ComplexArray, angles: FloatArray) -> tuple[IntArray, Co
     order = ConvexHull(pts).vertices  # counter-clockwise in 2D
     ring_idx = np.append(idx, ORIGIN)[order]
     start = int(np.argmin(np.where(ring_idx == ORIGIN, np.iinfo(np.intp).max, ring_idx)))
-    ring_idx = np.roll(ring_idx, -start)  # keep the angular order the callers expect
-    ring_z = np.append(z, 0.0)[order][np.arange(start, start + order.shape[0]) % order.shape[0]]
-    return ring_idx, ring_z
+    # Start the ring at the first scan index, keeping the angular order callers expect.
+    return np.roll(ring_idx, -start), np.roll(np.append(z, 0.0)[order], -start)
 
 
 def _shadowed(z: ComplexArray, reflex: IntArray) -> np.ndarray:
