@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy realm_swarm
+	$(BIN)/mypy realm_swarm agents sim_server
 
 test: lint
 	$(BIN)/pytest

@@ -3,9 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import json
+import logging
+import signal
 import sys
+import threading
+from pathlib import Path
+from types import FrameType
 
 from realm_swarm import __version__
+from realm_swarm.config import Config, ConfigError, load_config
 
 
 def _bench(_: argparse.Namespace) -> int:
@@ -15,20 +22,102 @@ def _bench(_: argparse.Namespace) -> int:
     return 0
 
 
+def add_common(parser: argparse.ArgumentParser) -> None:
+    """Config overrides and the Zenoh arguments every networked role shares."""
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override a config value (TOML syntax; repeatable)")
+    parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                        help="Zenoh endpoint to listen on (repeatable)")
+    parser.add_argument("--mode", choices=("peer", "client", "router"), help="Zenoh session mode")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def resolve_config(args: argparse.Namespace, extra: list[str] | None = None) -> Config:
+    """Load ``args.config`` with ``--set`` and the Zenoh arguments applied."""
+    overrides = list(extra or []) + list(args.overrides)
+    if args.connect is not None:
+        overrides.append(f"zenoh.connect={json.dumps(args.connect)}")
+    if args.listen is not None:
+        overrides.append(f"zenoh.listen={json.dumps(args.listen)}")
+    if args.mode:
+        overrides.append(f'zenoh.mode="{args.mode}"')
+    return load_config(args.config, overrides)
+
+
+def _stop_on_signals() -> threading.Event:
+    stop = threading.Event()
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        logging.getLogger("realm").info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from sim_server import runner
+
+    extra = []
+    if args.map:
+        extra.append(f"world.map={json.dumps(str(Path(args.map).resolve()))}")
+    if args.lockstep:
+        extra.append("run.lockstep=true")
+    if args.duration is not None:
+        extra.append(f"run.duration_s={args.duration}")
+    cfg = resolve_config(args, extra)
+    base = Path(args.config).resolve().parent if args.config else None
+    code = runner.main(cfg, Path(args.out) if args.out else None, base, _stop_on_signals())
+    if args.out:
+        summary = json.loads((Path(args.out) / "summary.json").read_text())
+        print(format_summary(summary))
+    return code
+
+
+def format_summary(summary: dict[str, object]) -> str:
+    """The summary as a two-column table."""
+    width = max(len(k) for k in summary)
+    rows = []
+    for key, value in summary.items():
+        text = f"{value:.4g}" if isinstance(value, float) else str(value)
+        rows.append(f"{key:<{width}}  {text}")
+    return "\n".join(rows)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Argument parser for every subcommand."""
     parser = argparse.ArgumentParser(prog="realm", description="Line-of-sight keeping multi-robot runtime.")
     parser.add_argument("--version", action="version", version=f"realm-swarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    bench = sub.add_parser("bench", help="time the math core against its baselines and print a table")
+    bench = sub.add_parser("bench", help="time the math core and the simulator against baselines; print a table")
     bench.set_defaults(func=_bench)
+    sim = sub.add_parser("sim", help="run the simulator process (world, lidar, physics, truth) over Zenoh")
+    sim.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")
+    sim.add_argument("--map", help="ROS map_server yaml to use as the world")
+    sim.add_argument("--lockstep", action="store_true", help="advance only when every live robot answered")
+    sim.add_argument("--duration", type=float, help="sim time to run [s] (0 = until stopped)")
+    sim.add_argument("--out", help="run directory to write (metrics.jsonl, summary.json, logs/)")
+    add_common(sim)
+    sim.set_defaults(func=_sim)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Parse ``argv`` and run the chosen subcommand; returns the exit code."""
     args = build_parser().parse_args(argv)
-    code: int = args.func(args)
+    logging.basicConfig(
+        level=logging.DEBUG if getattr(args, "verbose", False) else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        code: int = args.func(args)
+    except ConfigError as exc:
+        print(f"realm: config error: {exc}", file=sys.stderr)
+        return 2
     return code
 
 

@@ -1,0 +1,316 @@
+"""Scenario configuration: strict TOML into frozen, nested dataclasses.
+
+Unknown sections or keys are errors naming them; values are type-checked; each section
+validates its own ranges. ``--set section.key=value`` overrides are parsed as TOML values
+(bare words fall back to strings).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+from realm_swarm.edges import EdgeParams
+from realm_swarm.keys import check_swarm
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message names the key."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Run-wide settings."""
+
+    swarm: str = "realm"
+    seed: int = 0
+    dt_s: float = 0.1
+    """Sim tick [s]."""
+    duration_s: float = 60.0
+    """Sim time to run [s]; 0 runs until stopped."""
+    lockstep: bool = False
+    lockstep_timeout_s: float = 2.0
+    """Wall time [s] the sim waits for every live robot's answer to a tick before moving on (counted)."""
+    start_timeout_s: float = 30.0
+    """Wall time [s] a lockstep sim waits for all robots to come alive before it gives up."""
+
+    def __post_init__(self) -> None:
+        check_swarm(self.swarm)
+        _positive("run.dt_s", self.dt_s)
+        _positive("run.duration_s", self.duration_s, allow_zero=True)
+        _positive("run.lockstep_timeout_s", self.lockstep_timeout_s)
+        _positive("run.start_timeout_s", self.start_timeout_s)
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Exactly one of ``builtin``, ``map`` (ROS map_server yaml) or ``file`` (polygon TOML)."""
+
+    builtin: str = "two_room"
+    map: str = ""
+    file: str = ""
+
+    def __post_init__(self) -> None:
+        chosen = [k for k in ("map", "file") if getattr(self, k)]
+        if len(chosen) > 1:
+            raise ConfigError("world: give only one of world.map and world.file")
+
+
+@dataclass(frozen=True)
+class RobotsConfig:
+    """The team."""
+
+    count: int = 4
+    radius_m: float = 0.3
+    u_max_mps: float = 1.0
+    """Speed limit U_max [m/s]."""
+    starts: list[list[float]] = field(default_factory=list)
+    """Explicit starts [[x, y], ...] [m; world]; empty = place automatically."""
+    start_anchor: list[float] = field(default_factory=list)
+    """Where auto-placed starts cluster [x, y] [m]; empty = the world's default."""
+    start_spacing_m: float = 1.2
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.count <= 1024:
+            raise ConfigError(f"robots.count: must be in [1, 1024], got {self.count}")
+        _positive("robots.radius_m", self.radius_m)
+        _positive("robots.u_max_mps", self.u_max_mps)
+        _positive("robots.start_spacing_m", self.start_spacing_m)
+        if self.starts and (len(self.starts) != self.count or any(len(s) != 2 for s in self.starts)):
+            raise ConfigError(f"robots.starts: expected {self.count} [x, y] pairs, got {self.starts!r}")
+        if self.start_anchor and len(self.start_anchor) != 2:
+            raise ConfigError("robots.start_anchor: expected [x, y]")
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """Simulated planar lidar."""
+
+    beams: int = 360
+    max_range_m: float = 10.0
+    noise_std_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 8 <= self.beams <= 8192:
+            raise ConfigError(f"lidar.beams: must be in [8, 8192], got {self.beams}")
+        _positive("lidar.max_range_m", self.max_range_m)
+        _positive("lidar.noise_std_m", self.noise_std_m, allow_zero=True)
+
+
+@dataclass(frozen=True)
+class LinkOverride:
+    """Loss and delay for one pair of robots."""
+
+    a: int
+    b: int
+    loss: float = 0.0
+    delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class RadioConfig:
+    """Which pairs can talk: ``range``, ``range+los`` or ``none`` (every pair linked)."""
+
+    model: Literal["range", "range+los", "none"] = "range+los"
+    comm_range_m: float = 10.0
+    loss: float = 0.0
+    """Default per-message loss probability on a link."""
+    delay_s: float = 0.0
+    """Default added delay per link [s]."""
+    filter: bool = True
+    """Agents drop messages from peers the sim says are unlinked (simulation only)."""
+    link: list[LinkOverride] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        _positive("radio.comm_range_m", self.comm_range_m)
+        losses = [("radio.loss", self.loss)] + [(f"radio.link[{k}].loss", o.loss) for k, o in enumerate(self.link)]
+        for name, value in losses:
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"{name}: must be in [0, 1], got {value}")
+        _positive("radio.delay_s", self.delay_s, allow_zero=True)
+
+
+@dataclass(frozen=True)
+class CoverageConfig:
+    """Coverage grid."""
+
+    cell_m: float = 0.2
+
+    def __post_init__(self) -> None:
+        _positive("coverage.cell_m", self.cell_m)
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """How each process opens its Zenoh session."""
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: list[str] = field(default_factory=list)
+    listen: list[str] = field(default_factory=list)
+    multicast_scouting: bool = True
+    lease_ms: int = 1000
+    """Link lease [ms]: a frozen peer is noticed after about this long (Zenoh's default is 10000)."""
+    config_file: str = ""
+    """A Zenoh JSON5 config file applied first (TLS, access control); the keys above override it."""
+
+    def __post_init__(self) -> None:
+        if not 100 <= self.lease_ms <= 600_000:
+            raise ConfigError(f"zenoh.lease_ms: must be in [100, 600000], got {self.lease_ms}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole scenario."""
+
+    run: RunConfig = field(default_factory=RunConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    robots: RobotsConfig = field(default_factory=RobotsConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    radio: RadioConfig = field(default_factory=RadioConfig)
+    coverage: CoverageConfig = field(default_factory=CoverageConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    edges: EdgeParams = field(default_factory=EdgeParams)
+
+
+def _positive(name: str, value: float, allow_zero: bool = False) -> None:
+    if not (value > 0 or (allow_zero and value == 0)) or value != value or value in (float("inf"),):
+        raise ConfigError(f"{name}: must be {'>= 0' if allow_zero else '> 0'} and finite, got {value}")
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Load ``path`` (or the defaults) and apply ``section.key=value`` overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read config ({exc.strerror or exc})") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    for item in overrides:
+        _apply_override(data, item)
+    where = str(path) if path is not None else "config"
+    try:
+        return build(Config, data, "")
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    except ValueError as exc:  # section validators from the math core
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _apply_override(data: dict[str, Any], item: str) -> None:
+    key, sep, text = item.partition("=")
+    parts = key.strip().split(".")
+    if not sep or len(parts) != 2 or not all(parts):
+        raise ConfigError(f"--set {item!r}: expected section.key=value")
+    try:
+        value = tomllib.loads(f"x = {text}")["x"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    section = data.setdefault(parts[0], {})
+    if not isinstance(section, dict):
+        raise ConfigError(f"--set {item!r}: {parts[0]} is not a section")
+    section[parts[1]] = value
+
+
+T = typing.TypeVar("T")
+
+
+def build(cls: type[T], data: Any, where: str) -> T:
+    """Build dataclass ``cls`` from a TOML table, rejecting unknown keys and wrong types."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'config'}: expected a table, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"unknown key(s) {', '.join(_join(where, k) for k in unknown)}; allowed: {sorted(fields)}")
+    kwargs = {name: _coerce(hints[name], value, _join(where, name)) for name, value in data.items()}
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+def _coerce(tp: Any, value: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return build(tp, value, where)  # type: ignore[arg-type]
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"{where}: must be one of {list(get_args(tp))}, got {value!r}")
+        return value
+    if origin is list:
+        (inner,) = get_args(tp)
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        return [_coerce(inner, v, f"{where}[{k}]") for k, v in enumerate(value)]
+    if origin in (typing.Union, types.UnionType):
+        for option in get_args(tp):
+            try:
+                return _coerce(option, value, where)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{where}: {value!r} does not match {tp}")
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if not isinstance(value, int | float) or isinstance(value, bool):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{where}: unsupported config type {tp}")
+
+
+def to_toml(cfg: Any) -> str:
+    """The resolved config as TOML text (for the run directory)."""
+    lines: list[str] = []
+    for f in dataclasses.fields(cfg):
+        section = getattr(cfg, f.name)
+        lines.append(f"[{f.name}]")
+        tables: list[tuple[str, list[Any]]] = []
+        for g in dataclasses.fields(section):
+            value = getattr(section, g.name)
+            if isinstance(value, list) and value and dataclasses.is_dataclass(value[0]):
+                tables.append((g.name, value))
+                continue
+            lines.append(f"{g.name} = {_toml_value(value)}")
+        for name, items in tables:
+            for item in items:
+                lines.append(f"[[{f.name}.{name}]]")
+                lines += [f"{h.name} = {_toml_value(getattr(item, h.name))}" for h in dataclasses.fields(item)]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")

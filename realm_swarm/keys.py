@@ -1,0 +1,73 @@
+"""Every Zenoh key expression the project uses, built and parsed in one place."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Literal
+
+RobotTopic = Literal["scan", "odom", "cmd_vel", "state", "est", "goal", "telemetry"]
+SimTopic = Literal["truth", "links", "clock"]
+ROBOT_TOPICS: tuple[str, ...] = ("scan", "odom", "cmd_vel", "state", "est", "goal", "telemetry")
+SIM_TOPICS: tuple[str, ...] = ("truth", "links", "clock")
+
+_SWARM = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_swarm(swarm: str) -> str:
+    """Return ``swarm`` if it is a valid swarm name (letters, digits, '_', '-'), else raise ValueError."""
+    if not isinstance(swarm, str) or not _SWARM.match(swarm):
+        raise ValueError(f"swarm name {swarm!r}: use 1-64 letters, digits, '_' or '-'")
+    return swarm
+
+
+def robot(swarm: str, robot_id: int, topic: RobotTopic) -> str:
+    """``realm/<swarm>/robot/<id>/<topic>``."""
+    return f"realm/{check_swarm(swarm)}/robot/{int(robot_id)}/{topic}"
+
+
+def robots_all(swarm: str, topic: RobotTopic) -> str:
+    """Wildcard over every robot's ``topic``."""
+    return f"realm/{check_swarm(swarm)}/robot/*/{topic}"
+
+
+def sim(swarm: str, topic: SimTopic) -> str:
+    """``realm/<swarm>/sim/<topic>``."""
+    return f"realm/{check_swarm(swarm)}/sim/{topic}"
+
+
+def alive(swarm: str, robot_id: int) -> str:
+    """Liveliness token of one robot."""
+    return f"realm/{check_swarm(swarm)}/alive/{int(robot_id)}"
+
+
+def alive_all(swarm: str) -> str:
+    """Wildcard over every robot's liveliness token."""
+    return f"realm/{check_swarm(swarm)}/alive/*"
+
+
+@dataclass(frozen=True)
+class RobotKey:
+    """A parsed robot key."""
+
+    swarm: str
+    robot_id: int
+    topic: str
+
+
+def parse_robot(key: str) -> RobotKey:
+    """Parse ``realm/<swarm>/robot/<id>/<topic>``; ValueError if it is not one."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[0] != "realm" or parts[2] != "robot" or parts[4] not in ROBOT_TOPICS:
+        raise ValueError(f"not a robot key: {key!r}")
+    if not parts[3].isdigit() or len(parts[3]) > 6:
+        raise ValueError(f"robot key {key!r}: id must be a non-negative integer")
+    return RobotKey(check_swarm(parts[1]), int(parts[3]), parts[4])
+
+
+def parse_alive(key: str) -> int:
+    """Robot id of a liveliness key; ValueError if it is not one."""
+    parts = str(key).split("/")
+    if len(parts) != 4 or parts[0] != "realm" or parts[2] != "alive" or not parts[3].isdigit() or len(parts[3]) > 6:
+        raise ValueError(f"not a liveliness key: {key!r}")
+    return int(parts[3])

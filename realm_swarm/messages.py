@@ -1,0 +1,299 @@
+"""Messages between the sim and the robots: frozen dataclasses, msgpack on the wire.
+
+``to_bytes()`` encodes with the schema version; ``from_bytes()`` validates types,
+shapes, finite values and size limits and raises ``DecodeError`` naming the field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from realm_swarm.arraytypes import BoolArray, FloatArray
+from realm_swarm.wire import (
+    DecodeError,
+    bits_bytes,
+    f32_bytes,
+    get_bits,
+    get_bool,
+    get_f32_array,
+    get_float,
+    get_int,
+    get_str,
+    pack,
+    unpack,
+)
+
+MAX_ROBOTS = 1024
+"""Robot ids are in [0, MAX_ROBOTS)."""
+MAX_BEAMS = 8192
+"""Largest scan accepted."""
+MAX_TICK = 2**48
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One planar lidar scan of robot ``robot_id`` at sim tick ``tick``."""
+
+    KIND: ClassVar[str] = "scan"
+    robot_id: int
+    tick: int
+    t_s: float
+    """Sim time [s]."""
+    angle_min_rad: float
+    """Angle of beam 0 [rad; body frame]."""
+    angle_increment_rad: float
+    max_range_m: float
+    ranges_m: FloatArray = field(repr=False)
+    """(B,) [m]; ``>= max_range_m`` is no return."""
+    robot_hit: BoolArray = field(repr=False)
+    """(B,) True where the return is another robot's body."""
+
+    @property
+    def angles_rad(self) -> FloatArray:
+        """(B,) beam angles [rad; body frame]."""
+        index = np.arange(self.ranges_m.size, dtype=np.float64)
+        out: FloatArray = self.angle_min_rad + index * self.angle_increment_rad
+        return out
+
+    def to_bytes(self) -> bytes:
+        """Encode (ranges as float32)."""
+        return pack(
+            self.KIND,
+            {
+                "robot_id": self.robot_id,
+                "tick": self.tick,
+                "t_s": self.t_s,
+                "angle_min_rad": self.angle_min_rad,
+                "angle_increment_rad": self.angle_increment_rad,
+                "max_range_m": self.max_range_m,
+                "ranges_m": f32_bytes(self.ranges_m),
+                "robot_hit": bits_bytes(self.robot_hit),
+            },
+        )
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> Scan:
+        """Decode and validate."""
+        d = unpack(cls.KIND, payload)
+        ranges = get_f32_array(cls.KIND, d, "ranges_m", MAX_BEAMS, lo=0.0)
+        if ranges.size < 8:
+            raise DecodeError(f"{cls.KIND}.ranges_m: needs at least 8 beams, got {ranges.size}")
+        return cls(
+            get_int(cls.KIND, d, "robot_id", 0, MAX_ROBOTS - 1),
+            get_int(cls.KIND, d, "tick", 0, MAX_TICK),
+            get_float(cls.KIND, d, "t_s", 0.0),
+            get_float(cls.KIND, d, "angle_min_rad", -10.0, 10.0),
+            get_float(cls.KIND, d, "angle_increment_rad", 1e-6, 1.0),
+            get_float(cls.KIND, d, "max_range_m", 1e-3, 1e4),
+            ranges,
+            get_bits(cls.KIND, d, "robot_hit", ranges.size),
+        )
+
+
+@dataclass(frozen=True)
+class Odom:
+    """Pose and velocity of one robot [m, rad, m/s; world frame] at tick ``tick``."""
+
+    KIND: ClassVar[str] = "odom"
+    robot_id: int
+    tick: int
+    t_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+
+    def to_bytes(self) -> bytes:
+        """Encode."""
+        return pack(self.KIND, _fields(self))
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> Odom:
+        """Decode and validate."""
+        d = unpack(cls.KIND, payload)
+        k = cls.KIND
+        return cls(
+            get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
+            get_int(k, d, "tick", 0, MAX_TICK),
+            get_float(k, d, "t_s", 0.0),
+            get_float(k, d, "x_m", -1e6, 1e6),
+            get_float(k, d, "y_m", -1e6, 1e6),
+            get_float(k, d, "yaw_rad", -100.0, 100.0),
+            get_float(k, d, "vx_mps", -1e3, 1e3),
+            get_float(k, d, "vy_mps", -1e3, 1e3),
+        )
+
+
+@dataclass(frozen=True)
+class CmdVel:
+    """Velocity command [m/s, rad/s; world frame] answering sim tick ``tick``."""
+
+    KIND: ClassVar[str] = "cmd_vel"
+    robot_id: int
+    tick: int
+    vx_mps: float
+    vy_mps: float
+    yaw_rate_rps: float = 0.0
+
+    def to_bytes(self) -> bytes:
+        """Encode."""
+        return pack(self.KIND, _fields(self))
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> CmdVel:
+        """Decode and validate (speed limits are the sim's job; values must be finite)."""
+        d = unpack(cls.KIND, payload)
+        k = cls.KIND
+        return cls(
+            get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
+            get_int(k, d, "tick", 0, MAX_TICK),
+            get_float(k, d, "vx_mps", -1e3, 1e3),
+            get_float(k, d, "vy_mps", -1e3, 1e3),
+            get_float(k, d, "yaw_rate_rps", -100.0, 100.0),
+        )
+
+
+@dataclass(frozen=True)
+class Clock:
+    """Sim time: tick ``tick`` starts at ``t_s`` and lasts ``dt_s``."""
+
+    KIND: ClassVar[str] = "clock"
+    tick: int
+    t_s: float
+    dt_s: float
+    lockstep: bool
+
+    def to_bytes(self) -> bytes:
+        """Encode."""
+        return pack(self.KIND, _fields(self))
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> Clock:
+        """Decode and validate."""
+        d = unpack(cls.KIND, payload)
+        k = cls.KIND
+        return cls(
+            get_int(k, d, "tick", 0, MAX_TICK),
+            get_float(k, d, "t_s", 0.0),
+            get_float(k, d, "dt_s", 1e-4, 10.0),
+            get_bool(k, d, "lockstep"),
+        )
+
+
+@dataclass(frozen=True)
+class Link:
+    """A radio link between robots ``a`` < ``b`` with its loss probability and added delay [s]."""
+
+    a: int
+    b: int
+    loss: float = 0.0
+    delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Links:
+    """Which pairs the radio joins at tick ``tick`` (model ``range``, ``range+los`` or ``none``)."""
+
+    KIND: ClassVar[str] = "links"
+    tick: int
+    t_s: float
+    model: str
+    links: tuple[Link, ...]
+
+    def to_bytes(self) -> bytes:
+        """Encode."""
+        rows = [[link.a, link.b, link.loss, link.delay_s] for link in self.links]
+        return pack(self.KIND, {"tick": self.tick, "t_s": self.t_s, "model": self.model, "links": rows})
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> Links:
+        """Decode and validate."""
+        d = unpack(cls.KIND, payload)
+        k = cls.KIND
+        rows = d.get("links")
+        if not isinstance(rows, list) or len(rows) > MAX_ROBOTS * 64:
+            raise DecodeError(f"{k}.links: expected a list of at most {MAX_ROBOTS * 64} links")
+        links = []
+        for n, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) != 4:
+                raise DecodeError(f"{k}.links[{n}]: expected [a, b, loss, delay_s]")
+            item = dict(zip(("a", "b", "loss", "delay_s"), row, strict=True))
+            a = get_int(f"{k}.links[{n}]", item, "a", 0, MAX_ROBOTS - 1)
+            b = get_int(f"{k}.links[{n}]", item, "b", 0, MAX_ROBOTS - 1)
+            if a == b:
+                raise DecodeError(f"{k}.links[{n}]: a robot cannot link to itself")
+            loss = get_float(f"{k}.links[{n}]", item, "loss", 0.0, 1.0)
+            delay = get_float(f"{k}.links[{n}]", item, "delay_s", 0.0, 60.0)
+            links.append(Link(min(a, b), max(a, b), loss, delay))
+        tick, t_s = get_int(k, d, "tick", 0, MAX_TICK), get_float(k, d, "t_s", 0.0)
+        return cls(tick, t_s, get_str(k, d, "model", 32), tuple(links))
+
+
+@dataclass(frozen=True)
+class TruthMsg:
+    """Ground truth at tick ``tick`` (for monitors and the run directory; robots never read it)."""
+
+    KIND: ClassVar[str] = "truth"
+    tick: int
+    t_s: float
+    positions: dict[int, tuple[float, float]]
+    true_edges: tuple[tuple[int, int], ...]
+    true_connected: bool
+    true_lambda2: float
+    coverage: float
+    collisions: int
+
+    def to_bytes(self) -> bytes:
+        """Encode."""
+        body: dict[str, Any] = {
+            "tick": self.tick,
+            "t_s": self.t_s,
+            "positions": {int(i): [float(x), float(y)] for i, (x, y) in self.positions.items()},
+            "true_edges": [list(e) for e in self.true_edges],
+            "true_connected": self.true_connected,
+            "true_lambda2": self.true_lambda2,
+            "coverage": self.coverage,
+            "collisions": self.collisions,
+        }
+        return pack(self.KIND, body)
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> TruthMsg:
+        """Decode and validate."""
+        d = unpack(cls.KIND, payload)
+        k = cls.KIND
+        raw_pos = d.get("positions")
+        if not isinstance(raw_pos, dict) or len(raw_pos) > MAX_ROBOTS:
+            raise DecodeError(f"{k}.positions: expected a map of at most {MAX_ROBOTS} robots")
+        positions: dict[int, tuple[float, float]] = {}
+        for rid, xy in raw_pos.items():
+            item = {"id": rid, "x": xy[0] if isinstance(xy, list) and len(xy) == 2 else None}
+            item["y"] = xy[1] if item["x"] is not None else None
+            i = get_int(f"{k}.positions", item, "id", 0, MAX_ROBOTS - 1)
+            positions[i] = (get_float(f"{k}.positions[{i}]", item, "x"), get_float(f"{k}.positions[{i}]", item, "y"))
+        raw_edges = d.get("true_edges")
+        if not isinstance(raw_edges, list) or len(raw_edges) > MAX_ROBOTS * MAX_ROBOTS // 2:
+            raise DecodeError(f"{k}.true_edges: expected a list of pairs")
+        edges = []
+        for n, e in enumerate(raw_edges):
+            if not (isinstance(e, list) and len(e) == 2 and all(isinstance(v, int) and v in positions for v in e)):
+                raise DecodeError(f"{k}.true_edges[{n}]: expected a pair of known robot ids, got {e!r}")
+            edges.append((int(e[0]), int(e[1])))
+        return cls(
+            get_int(k, d, "tick", 0, MAX_TICK),
+            get_float(k, d, "t_s", 0.0),
+            positions,
+            tuple(edges),
+            get_bool(k, d, "true_connected"),
+            get_float(k, d, "true_lambda2", 0.0),
+            get_float(k, d, "coverage", 0.0, 1.0),
+            get_int(k, d, "collisions", 0),
+        )
+
+
+def _fields(msg: Any) -> dict[str, Any]:
+    return {name: getattr(msg, name) for name in msg.__dataclass_fields__}

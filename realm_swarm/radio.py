@@ -1,0 +1,78 @@
+"""The simulated radio, agent side: drop messages from peers the sim says are unlinked.
+
+On one machine every Zenoh peer hears every other, so in simulation the sim publishes
+the physical links and each agent's transport applies them (with per-link loss and
+delay) before any robot logic sees a message. With real robots the filter is off.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+import numpy as np
+
+from realm_swarm.messages import Links
+
+T = TypeVar("T")
+
+
+@dataclass
+class RadioStats:
+    """Why messages were dropped."""
+
+    admitted: int = 0
+    unlinked: int = 0
+    lost: int = 0
+    no_links_yet: int = 0
+
+
+@dataclass
+class RadioFilter(Generic[T]):
+    """Admit, drop or delay messages from peer robots according to the latest ``Links``."""
+
+    self_id: int
+    rng: np.random.Generator
+    stats: RadioStats = field(default_factory=RadioStats)
+    _links: dict[int, tuple[float, float]] | None = None
+    _queue: list[tuple[float, int, T]] = field(default_factory=list)
+    _seq: itertools.count[int] = field(default_factory=itertools.count)
+
+    def update(self, links: Links) -> None:
+        """Replace the link table with the sim's latest."""
+        table: dict[int, tuple[float, float]] = {}
+        for link in links.links:
+            if link.a == self.self_id:
+                table[link.b] = (link.loss, link.delay_s)
+            elif link.b == self.self_id:
+                table[link.a] = (link.loss, link.delay_s)
+        self._links = table
+
+    def linked(self, peer: int) -> bool:
+        """Whether ``peer`` is currently linked to this robot."""
+        return self._links is not None and peer in self._links
+
+    def offer(self, peer: int, item: T, now_s: float) -> None:
+        """Queue ``item`` from ``peer`` received at ``now_s``, unless unlinked or lost."""
+        if self._links is None:
+            self.stats.no_links_yet += 1
+            return
+        params = self._links.get(peer)
+        if params is None:
+            self.stats.unlinked += 1
+            return
+        loss, delay = params
+        if loss > 0.0 and self.rng.random() < loss:
+            self.stats.lost += 1
+            return
+        heapq.heappush(self._queue, (now_s + delay, next(self._seq), item))
+
+    def release(self, now_s: float) -> list[T]:
+        """Items whose delay has passed, in arrival order."""
+        out: list[T] = []
+        while self._queue and self._queue[0][0] <= now_s:
+            out.append(heapq.heappop(self._queue)[2])
+        self.stats.admitted += len(out)
+        return out

@@ -1,0 +1,105 @@
+"""Zenoh sessions built from config, with counted publishing and queue-fed subscriptions.
+
+Zenoh runs callbacks on its own threads; ours only copy the payload into a queue, so the
+node's thread does all the work (never block or call zenoh inside a callback).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from realm_swarm.config import ZenohConfig
+
+log = logging.getLogger("realm.transport")
+
+
+@dataclass(frozen=True)
+class Inbound:
+    """A received sample: key, payload bytes, and whether it was a DELETE (liveliness gone)."""
+
+    key: str
+    payload: bytes
+    deleted: bool = False
+
+
+def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+    """A ``zenoh.Config`` from our settings; ``listen``/``connect`` override the config's lists."""
+    conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(cfg.mode))
+    endpoints_listen = cfg.listen if listen is None else listen
+    endpoints_connect = cfg.connect if connect is None else connect
+    if endpoints_listen:
+        conf.insert_json5("listen/endpoints", json.dumps(endpoints_listen))
+    if endpoints_connect:
+        conf.insert_json5("connect/endpoints", json.dumps(endpoints_connect))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
+    return conf
+
+
+class Bus:
+    """One Zenoh session: publishers cached per key, every message and byte counted per key."""
+
+    def __init__(self, conf: zenoh.Config) -> None:
+        self.session = zenoh.open(conf)
+        self.inbox: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
+        self._publishers: dict[str, Any] = {}
+        self._handles: list[Any] = []
+        self._lock = threading.Lock()
+        self.sent_msgs: Counter[str] = Counter()
+        self.sent_bytes: Counter[str] = Counter()
+        self.recv_msgs: Counter[str] = Counter()
+        self.recv_bytes: Counter[str] = Counter()
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Publish ``payload`` on ``key`` (publisher declared on first use)."""
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(key)
+            self._publishers[key] = pub
+        pub.put(payload)
+        self.sent_msgs[key] += 1
+        self.sent_bytes[key] += len(payload)
+
+    def subscribe(self, key_expr: str) -> None:
+        """Deliver samples matching ``key_expr`` to ``inbox``."""
+        self._handles.append(self.session.declare_subscriber(key_expr, self._on_sample))
+
+    def subscribe_liveliness(self, key_expr: str) -> None:
+        """Deliver liveliness tokens (current ones too) to ``inbox``; a lost token arrives as deleted."""
+        sub = self.session.liveliness().declare_subscriber(key_expr, self._on_sample, history=True)
+        self._handles.append(sub)
+
+    def declare_token(self, key: str) -> None:
+        """Declare a liveliness token that disappears when this process dies."""
+        self._handles.append(self.session.liveliness().declare_token(key))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            self.recv_msgs[key] += 1
+            self.recv_bytes[key] += len(payload)
+        self.inbox.put(Inbound(key, payload, sample.kind == zenoh.SampleKind.DELETE))
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (always call in ``finally``)."""
+        for handle in self._handles:
+            try:
+                handle.undeclare()
+            except Exception as exc:  # closing must go on whatever one handle does
+                log.debug("undeclare failed: %s", exc)
+        for pub in self._publishers.values():
+            try:
+                pub.undeclare()
+            except Exception as exc:
+                log.debug("publisher undeclare failed: %s", exc)
+        self.session.close()  # type: ignore[no-untyped-call]

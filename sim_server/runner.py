@@ -1,0 +1,273 @@
+"""The simulator process: a thin Zenoh loop around ``Simulator``.
+
+Per tick: sense -> publish links, odom, scans, truth, clock -> collect cmd_vel (lockstep:
+every live robot's answer to this tick or a timeout; real time: the latest fresh command
+when the period ends) -> physics. Bad input is counted and logged, never fatal.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from realm_swarm import keys
+from realm_swarm.config import Config, to_toml
+from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan, TruthMsg
+from realm_swarm.transport import Bus, Inbound
+from realm_swarm.wire import DecodeError
+from sim_server.rundir import RunDir, Summary, tick_record
+from sim_server.sim import Observation, Simulator
+
+log = logging.getLogger("realm.sim")
+
+CMD_FRESH_S = 0.5
+"""Real time: a command older than this [s, wall] is treated as zero."""
+
+
+@dataclass
+class _Cmd:
+    tick: int
+    v: tuple[float, float]
+    yaw_rate: float
+    wall_s: float
+
+
+@dataclass
+class SimStats:
+    """Counters of the process (not of the physics)."""
+
+    invalid_messages: int = 0
+    missed_ticks: int = 0
+    overruns: int = 0
+    tick_ms: list[float] = field(default_factory=list)
+
+
+class SimRunner:
+    """Runs a ``Simulator`` against a Zenoh ``Bus`` until the duration ends or ``stop`` is set."""
+
+    def __init__(self, cfg: Config, sim: Simulator, bus: Bus, rundir: RunDir | None) -> None:
+        self.cfg = cfg
+        self.sim = sim
+        self.bus = bus
+        self.rundir = rundir
+        self.swarm = cfg.run.swarm
+        self.alive: set[int] = set()
+        self.cmds: dict[int, _Cmd] = {}
+        self.stats = SimStats()
+        self.summary = Summary(cfg.robots.count, cfg.run.dt_s)
+        bus.subscribe(keys.robots_all(self.swarm, "cmd_vel"))
+        bus.subscribe_liveliness(keys.alive_all(self.swarm))
+
+    # ---- input -------------------------------------------------------------------------
+    def _reject(self, why: str) -> None:
+        self.stats.invalid_messages += 1
+        n = self.stats.invalid_messages
+        if n <= 10 or n % 100 == 0:
+            log.warning("rejected message #%d: %s", n, why)
+
+    def handle(self, item: Inbound) -> None:
+        """Apply one inbound sample (liveliness change or cmd_vel)."""
+        if "/alive/" in item.key:
+            try:
+                rid = keys.parse_alive(item.key)
+            except ValueError as exc:
+                self._reject(str(exc))
+                return
+            if rid >= self.cfg.robots.count:
+                self._reject(f"liveliness of unknown robot {rid}")
+            elif item.deleted:
+                if rid in self.alive:
+                    log.warning("robot %d is gone (liveliness token lost)", rid)
+                self.alive.discard(rid)
+            else:
+                self.alive.add(rid)
+            return
+        try:
+            key = keys.parse_robot(item.key)
+            cmd = CmdVel.from_bytes(item.payload)
+        except (ValueError, DecodeError) as exc:
+            self._reject(f"{item.key}: {exc}")
+            return
+        if key.robot_id != cmd.robot_id or cmd.robot_id >= self.cfg.robots.count:
+            self._reject(f"{item.key}: cmd_vel for robot {cmd.robot_id} (team has {self.cfg.robots.count})")
+            return
+        self.cmds[cmd.robot_id] = _Cmd(cmd.tick, (cmd.vx_mps, cmd.vy_mps), cmd.yaw_rate_rps, time.monotonic())
+
+    def _drain(self, timeout_s: float) -> None:
+        try:
+            self.handle(self.bus.inbox.get(timeout=max(timeout_s, 0.0)))
+        except queue.Empty:
+            return
+        while True:
+            try:
+                self.handle(self.bus.inbox.get_nowait())
+            except queue.Empty:
+                return
+
+    # ---- output ------------------------------------------------------------------------
+    def publish(self, obs: Observation) -> None:
+        """Links, then each robot's odometry and scan, then truth and the clock."""
+        s, lidar = self.swarm, self.sim.lidar
+        self.bus.put(keys.sim(s, "links"), Links(obs.tick, obs.t_s, self.cfg.radio.model, obs.links).to_bytes())
+        for i in range(obs.positions.shape[0]):
+            x, y = obs.positions[i]
+            vx, vy = obs.velocities[i]
+            odom = Odom(i, obs.tick, obs.t_s, float(x), float(y), float(obs.yaws[i]), float(vx), float(vy))
+            self.bus.put(keys.robot(s, i, "odom"), odom.to_bytes())
+            scan = Scan(
+                i, obs.tick, obs.t_s, float(lidar.angles[0]), 2.0 * np.pi / lidar.beams, lidar.max_range_m,
+                obs.scans.ranges_m[i], obs.scans.robot_hit[i],
+            )
+            self.bus.put(keys.robot(s, i, "scan"), scan.to_bytes())
+        truth = TruthMsg(
+            obs.tick, obs.t_s, {i: (float(p[0]), float(p[1])) for i, p in enumerate(obs.positions)},
+            tuple(obs.truth.edges), obs.truth.connected, obs.truth.lambda2, obs.coverage, self.sim.counters.collisions,
+        )
+        self.bus.put(keys.sim(s, "truth"), truth.to_bytes())
+        clock = Clock(obs.tick, obs.t_s, self.cfg.run.dt_s, self.cfg.run.lockstep)
+        self.bus.put(keys.sim(s, "clock"), clock.to_bytes())
+
+    # ---- loop --------------------------------------------------------------------------
+    def wait_for_robots(self, stop: threading.Event) -> bool:
+        """Lockstep start: wait until every robot is alive; False on timeout or stop."""
+        deadline = time.monotonic() + self.cfg.run.start_timeout_s
+        want = set(range(self.cfg.robots.count))
+        while not want <= self.alive:
+            left = deadline - time.monotonic()
+            if left <= 0 or stop.is_set():
+                return False
+            self._drain(min(left, 0.1))
+        return True
+
+    def commands(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
+        """Velocities (N, 2) and yaw rates (N,) to apply for ``tick``; missing ones are zero."""
+        n = self.cfg.robots.count
+        v = np.zeros((n, 2))
+        w = np.zeros(n)
+        now = time.monotonic()
+        for i, cmd in self.cmds.items():
+            fresh = cmd.tick == tick if self.cfg.run.lockstep else now - cmd.wall_s <= CMD_FRESH_S
+            if fresh:
+                v[i] = cmd.v
+                w[i] = cmd.yaw_rate
+        return v, w
+
+    def gather_lockstep(self, tick: int, stop: threading.Event) -> None:
+        """Wait until every live robot has answered ``tick``, or the lockstep timeout (counted)."""
+        deadline = time.monotonic() + self.cfg.run.lockstep_timeout_s
+        while not stop.is_set():
+            pending = [i for i in self.alive if i not in self.cmds or self.cmds[i].tick != tick]
+            if not pending:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.stats.missed_ticks += 1
+                log.warning(
+                    "tick %d: no answer from robot(s) %s within %.2fs",
+                    tick, sorted(pending), self.cfg.run.lockstep_timeout_s,
+                )
+                return
+            self._drain(min(left, 0.1))
+
+    def run(self, stop: threading.Event, max_ticks: int | None) -> str:
+        """Run until done; returns the status ("completed", "interrupted" or "failed")."""
+        if self.cfg.run.lockstep and not self.wait_for_robots(stop):
+            missing = sorted(set(range(self.cfg.robots.count)) - self.alive)
+            raise RuntimeError(f"robot(s) {missing} did not come alive within {self.cfg.run.start_timeout_s:.1f}s")
+        dt = self.cfg.run.dt_s
+        start = time.monotonic()
+        progress_every = max((max_ticks or 0) // 10, 1)
+        while max_ticks is None or self.sim.tick < max_ticks:
+            if stop.is_set():
+                return "interrupted"
+            t0 = time.perf_counter()
+            self._drain(0.0)
+            obs = self.sim.sense()
+            self.publish(obs)
+            self.summary.add(obs)
+            if self.rundir is not None:
+                self.rundir.write_tick(tick_record(obs, self.sim.counters.collisions))
+            self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
+            if self.cfg.run.lockstep:
+                self.gather_lockstep(obs.tick, stop)
+            else:
+                deadline = start + (obs.tick + 1) * dt
+                if time.monotonic() > deadline:
+                    self.stats.overruns += 1
+                while (left := deadline - time.monotonic()) > 0 and not stop.is_set():
+                    self._drain(left)
+            v, w = self.commands(obs.tick)
+            self.sim.advance(v, w)
+            if max_ticks and self.sim.tick % progress_every == 0:
+                log.info(
+                    "tick %d/%d  t=%.1fs  coverage=%.2f  lambda2=%.3f  connected=%s",
+                    self.sim.tick, max_ticks, self.sim.t_s, obs.coverage, obs.truth.lambda2, obs.truth.connected,
+                )
+        return "completed"
+
+    def summary_dict(self, status: str, error: str | None) -> dict[str, object]:
+        """summary.json contents."""
+        ticks_ms = np.array(self.stats.tick_ms) if self.stats.tick_ms else np.zeros(1)
+        return self.summary.to_dict(
+            collisions=self.sim.counters.collisions,
+            invalid_messages=self.stats.invalid_messages,
+            missed_ticks=self.stats.missed_ticks + self.stats.overruns,
+            speed_clipped=self.sim.counters.speed_clipped,
+            sim_tick_ms_p50=float(np.percentile(ticks_ms, 50)),
+            sim_tick_ms_p99=float(np.percentile(ticks_ms, 99)),
+            world=self.sim.world.name,
+            lockstep=self.cfg.run.lockstep,
+            status=status,
+            error=error,
+        )
+
+
+def main(
+    cfg: Config,
+    out: Path | None = None,
+    base: Path | None = None,
+    stop: threading.Event | None = None,
+) -> int:
+    """Run the sim process for ``cfg``; returns the exit code (0 completed, 1 failed, 130 interrupted)."""
+    from realm_swarm.transport import zenoh_config
+    from sim_server.sim import load_world
+
+    stop = stop or threading.Event()
+    rundir = RunDir(out) if out is not None else None
+    handler: logging.Handler | None = None
+    if rundir is not None:
+        handler = logging.FileHandler(rundir.path / "logs" / "sim.log")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        logging.getLogger("realm").addHandler(handler)
+        rundir.write_config(to_toml(cfg))
+    runner: SimRunner | None = None
+    status, error = "failed", None
+    bus: Bus | None = None
+    try:
+        world = load_world(cfg, base)
+        sim = Simulator(cfg, world, np.random.default_rng(cfg.run.seed))
+        log.info("world %s, %d robots at %s", sim.world.name, cfg.robots.count, np.round(sim.starts, 2).tolist())
+        bus = Bus(zenoh_config(cfg.zenoh))
+        runner = SimRunner(cfg, sim, bus, rundir)
+        ticks = round(cfg.run.duration_s / cfg.run.dt_s) if cfg.run.duration_s > 0 else None
+        status = runner.run(stop, ticks)
+    except (ValueError, RuntimeError, OSError) as exc:
+        error = str(exc)
+        log.error("sim failed: %s", exc)
+    finally:
+        if bus is not None:
+            bus.close()
+        if rundir is not None:
+            summary = runner.summary_dict(status, error) if runner is not None else {"status": status, "error": error}
+            rundir.write_summary(summary)
+            rundir.close()
+        if handler is not None:
+            logging.getLogger("realm").removeHandler(handler)
+            handler.close()
+    return {"completed": 0, "interrupted": 130}.get(status, 1)
