@@ -132,7 +132,11 @@ class RadioConfig:
         for name, value in losses:
             if not 0.0 <= value <= 1.0:
                 raise ConfigError(f"{name}: must be in [0, 1], got {value}")
-        _positive("radio.delay_s", self.delay_s, allow_zero=True)
+        delays = [("radio.delay_s", self.delay_s)]
+        delays += [(f"radio.link[{k}].delay_s", o.delay_s) for k, o in enumerate(self.link)]
+        for name, value in delays:
+            if not 0.0 <= value <= 60.0:  # the Links decoder accepts delays in [0, 60] s
+                raise ConfigError(f"{name}: must be in [0, 60] s, got {value}")
 
 
 @dataclass(frozen=True)

@@ -12,11 +12,12 @@ ROBOT_TOPICS: tuple[str, ...] = ("scan", "odom", "cmd_vel", "state", "est", "goa
 SIM_TOPICS: tuple[str, ...] = ("truth", "links", "clock")
 
 _SWARM = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_ID = re.compile(r"0|[1-9][0-9]{0,5}")
 
 
 def check_swarm(swarm: str) -> str:
     """Return ``swarm`` if it is a valid swarm name (letters, digits, '_', '-'), else raise ValueError."""
-    if not isinstance(swarm, str) or not _SWARM.match(swarm):
+    if not isinstance(swarm, str) or not _SWARM.fullmatch(swarm):
         raise ValueError(f"swarm name {swarm!r}: use 1-64 letters, digits, '_' or '-'")
     return swarm
 
@@ -60,7 +61,7 @@ def parse_robot(key: str) -> RobotKey:
     parts = str(key).split("/")
     if len(parts) != 5 or parts[0] != "realm" or parts[2] != "robot" or parts[4] not in ROBOT_TOPICS:
         raise ValueError(f"not a robot key: {key!r}")
-    if not parts[3].isdigit() or len(parts[3]) > 6:
+    if not _ID.fullmatch(parts[3]):
         raise ValueError(f"robot key {key!r}: id must be a non-negative integer")
     return RobotKey(check_swarm(parts[1]), int(parts[3]), parts[4])
 
@@ -68,6 +69,6 @@ def parse_robot(key: str) -> RobotKey:
 def parse_alive(key: str) -> int:
     """Robot id of a liveliness key; ValueError if it is not one."""
     parts = str(key).split("/")
-    if len(parts) != 4 or parts[0] != "realm" or parts[2] != "alive" or not parts[3].isdigit() or len(parts[3]) > 6:
+    if len(parts) != 4 or parts[0] != "realm" or parts[2] != "alive" or not _ID.fullmatch(parts[3]):
         raise ValueError(f"not a liveliness key: {key!r}")
     return int(parts[3])

@@ -252,7 +252,7 @@ class TruthMsg:
         body: dict[str, Any] = {
             "tick": self.tick,
             "t_s": self.t_s,
-            "positions": {int(i): [float(x), float(y)] for i, (x, y) in self.positions.items()},
+            "positions": {str(int(i)): [float(x), float(y)] for i, (x, y) in self.positions.items()},
             "true_edges": [list(e) for e in self.true_edges],
             "true_connected": self.true_connected,
             "true_lambda2": self.true_lambda2,
@@ -271,6 +271,7 @@ class TruthMsg:
             raise DecodeError(f"{k}.positions: expected a map of at most {MAX_ROBOTS} robots")
         positions: dict[int, tuple[float, float]] = {}
         for rid, xy in raw_pos.items():
+            rid = int(rid) if isinstance(rid, str) and rid.isascii() and rid.isdigit() and len(rid) <= 6 else rid
             item = {"id": rid, "x": xy[0] if isinstance(xy, list) and len(xy) == 2 else None}
             item["y"] = xy[1] if item["x"] is not None else None
             i = get_int(f"{k}.positions", item, "id", 0, MAX_ROBOTS - 1)
@@ -280,7 +281,7 @@ class TruthMsg:
             raise DecodeError(f"{k}.true_edges: expected a list of pairs")
         edges = []
         for n, e in enumerate(raw_edges):
-            if not (isinstance(e, list) and len(e) == 2 and all(isinstance(v, int) and v in positions for v in e)):
+            if not (isinstance(e, list) and len(e) == 2 and all(type(v) is int and v in positions for v in e)):
                 raise DecodeError(f"{k}.true_edges[{n}]: expected a pair of known robot ids, got {e!r}")
             edges.append((int(e[0]), int(e[1])))
         return cls(

@@ -34,7 +34,7 @@ def unpack(kind: str, payload: bytes) -> dict[str, Any]:
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"{kind}: payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
-        data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, max_buffer_size=MAX_PAYLOAD_BYTES)
+        data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise DecodeError(f"{kind}: not valid msgpack ({type(exc).__name__}: {exc})") from None
     return check_header(kind, data)
@@ -45,7 +45,7 @@ def check_header(kind: str, data: Any) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise DecodeError(f"{kind}: expected a map, got {type(data).__name__}")
     version = data.get("v")
-    if version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:
         raise DecodeError(f"{kind}: schema version {version!r} is not supported (expected {SCHEMA_VERSION})")
     if data.get("kind") != kind:
         raise DecodeError(f"{kind}: message kind is {data.get('kind')!r}")

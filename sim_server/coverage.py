@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from realm_swarm.arraytypes import BoolArray, FloatArray, Points
+from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray, Points
 from sim_server.world import World
 
 
@@ -35,14 +35,19 @@ class Coverage:
         ids = {int(labels[r, c]) for r, c in start_cells[ok]} - {0}
         reach = np.isin(labels, sorted(ids)) if ids else np.zeros_like(core)
         grow = int(np.ceil(radius_m / cell_m)) + 1
-        reach = ndimage.binary_dilation(reach, iterations=grow) & free
-        self.reachable: BoolArray = reach
-        self.covered: BoolArray = np.zeros_like(reach)
-        self.total = int(reach.sum())
+        self.reachable: BoolArray = ndimage.binary_dilation(reach, iterations=grow) & free
+        self.total = int(self.reachable.sum())
+        # A padded flat "still to cover" mask lets a fixed stencil index it without bounds checks.
         span = int(np.ceil(max_range_m / cell_m)) + 1
+        self._span = span
+        self._todo = np.pad(self.reachable, span, constant_values=False)
+        self._width = self._todo.shape[1]
+        self._todo_flat = self._todo.reshape(-1)
         dc, dr = np.meshgrid(np.arange(-span, span + 1), np.arange(-span, span + 1))
         keep = np.hypot(dc, dr) * cell_m <= max_range_m + 2 * cell_m
-        self._stencil = np.column_stack((dr[keep], dc[keep]))
+        self._stencil_flat: IntArray = (dr[keep] * self._width + dc[keep]).astype(np.intp)
+        self._stencil_xy = np.column_stack((dc[keep], dr[keep])) * cell_m
+        self._covered = 0
 
     def _cells(self, points: Points) -> np.ndarray:
         rc = np.floor((points - self.origin) / self.cell_m).astype(np.intp)
@@ -51,30 +56,36 @@ class Coverage:
 
     def update(self, positions: Points, yaws: FloatArray, ranges_m: FloatArray, angles: FloatArray) -> float:
         """Mark what each robot's scan (N, B) [m] at ``angles`` (B,) [rad; body] covers; return the fraction."""
-        h, w = self.covered.shape
         beams = angles.size
         step = 2.0 * np.pi / beams
+        h, w = self.reachable.shape
         for p, yaw, ranges in zip(positions, yaws, ranges_m, strict=True):
-            cell = self._cells(p[None, :])[0]
-            rc = cell[None, :] + self._stencil
-            inside = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
-            rc = rc[inside]
-            rc = rc[self.reachable[rc[:, 0], rc[:, 1]] & ~self.covered[rc[:, 0], rc[:, 1]]]
-            if rc.size == 0:
+            r, c = self._cells(p[None, :])[0]
+            if not (0 <= r < h and 0 <= c < w):
                 continue
-            rel = self.origin + (rc[:, ::-1] + 0.5) * self.cell_m - p
+            base = (r + self._span) * self._width + (c + self._span)
+            idx = base + self._stencil_flat
+            pick = self._todo_flat[idx]
+            if not pick.any():
+                continue
+            centre = self.origin + (np.array([c, r]) + 0.5) * self.cell_m
+            rel = self._stencil_xy[pick] + (centre - p)
             dist = np.hypot(rel[:, 0], rel[:, 1])
             beam = np.round((np.arctan2(rel[:, 1], rel[:, 0]) - yaw - angles[0]) / step).astype(np.intp) % beams
-            seen = dist <= ranges[beam]
-            self.covered[rc[seen, 0], rc[seen, 1]] = True
+            seen = idx[pick][dist <= ranges[beam]]
+            self._todo_flat[seen] = False
+            self._covered += seen.size
         return self.fraction
+
+    @property
+    def covered(self) -> BoolArray:
+        """(H, W) cells covered so far (reachable ones only)."""
+        s = self._span
+        inner = self._todo[s:-s, s:-s]
+        out: BoolArray = self.reachable & ~inner
+        return out
 
     @property
     def fraction(self) -> float:
         """Covered share of the reachable cells, in [0, 1]; 0 when nothing is reachable."""
-        return float(self.covered.sum() / self.total) if self.total else 0.0
-
-    def covered_area_m2(self) -> FloatArray:
-        """Covered and reachable area [m^2] as a 2-vector."""
-        a = self.cell_m**2
-        return np.array([self.covered.sum() * a, self.total * a])
+        return self._covered / self.total if self.total else 0.0

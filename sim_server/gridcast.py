@@ -70,72 +70,67 @@ def cast_grid(index: GridIndex, origins: Points, dirs: Points, max_range: FloatA
     inside = index.blocked[row, col]
     result[inside] = 0.0
     act = np.flatnonzero(~inside)
-    o = start[act]
     d = dirs[act]
-    c, r = col[act], row[act]
-    t = np.zeros(act.size)
-    lim = cap[act]
-    step_c = np.where(d[:, 0] > 0, 1, -1).astype(np.intp)
-    step_r = np.where(d[:, 1] > 0, 1, -1).astype(np.intp)
     with np.errstate(divide="ignore"):
-        inv_x = np.where(d[:, 0] != 0.0, 1.0 / np.where(d[:, 0] != 0.0, d[:, 0], 1.0), np.inf)
-        inv_y = np.where(d[:, 1] != 0.0, 1.0 / np.where(d[:, 1] != 0.0, d[:, 1], 1.0), np.inf)
+        inv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), np.inf)
+    # Per-ray state in two arrays so compaction is two gathers: floats and ints.
+    # floats: ox, oy, dx, dy, inv_x, inv_y, t, lim; ints: column, row, step_c, step_r.
+    f = np.column_stack((start[act], d, inv, np.zeros(act.size), cap[act]))
+    k = np.column_stack((col[act], row[act], np.where(d[:, 0] > 0, 1, -1), np.where(d[:, 1] > 0, 1, -1)))
+    k = k.astype(np.intp)
+    live = np.ones(act.size, dtype=bool)
     while act.size:
-        jump = index.clear[r, c] - np.sqrt(2.0) - 1e-6
+        c, r = k[:, 0], k[:, 1]
+        t, lim = f[:, 6], f[:, 7]
+        # Obstacle squares lie >= clear - sqrt(2)/2 from this cell's centre, and the ray's
+        # point is |p - centre| from it.
+        p = f[:, 0:2] + t[:, None] * f[:, 2:4]
+        off = p - (k[:, 0:2] + 0.5)
+        jump = index.clear[r, c] - (np.sqrt(0.5) + 1e-6) - np.hypot(off[:, 0], off[:, 1])
         far = jump >= _MIN_JUMP
-        # Jump: the disc of radius ``jump`` around the point is free, so land anywhere on it.
-        if far.any():
-            t_far = np.minimum(t[far] + jump[far], lim[far])
-            t[far] = t_far
-            p = o[far] + t_far[:, None] * d[far]
-            c[far], r[far] = index.cell_of(p)
-        near = ~far
-        hit = np.zeros(act.size, dtype=bool)
-        if near.any():
-            hit[near], t[near], c[near], r[near] = _walk_one_cell(
-                index.blocked, o[near], d[near], t[near], c[near], r[near],
-                step_c[near], step_r[near], inv_x[near], inv_y[near],
-            )
-        done = hit | (t >= lim)
+        # Jump: the disc of radius ``jump`` round the point is free, so land anywhere in it.
+        t_far = np.minimum(t + jump, lim)
+        c_far, r_far = index.cell_of(f[:, 0:2] + t_far[:, None] * f[:, 2:4])
+        hit, t_walk, c_walk, r_walk = _walk_one_cell(index.blocked, f, k)
+        t_new = np.where(far, t_far, t_walk)
+        f[:, 6] = t_new
+        k[:, 0] = np.where(far, c_far, c_walk)
+        k[:, 1] = np.where(far, r_far, r_walk)
+        done = ((hit & ~far) | (t_new >= lim)) & live
         if done.any():
-            result[act[done]] = np.minimum(t[done], lim[done])
-            keep = ~done
-            act, o, d, c, r, t, lim = act[keep], o[keep], d[keep], c[keep], r[keep], t[keep], lim[keep]
-            step_c, step_r, inv_x, inv_y = step_c[keep], step_r[keep], inv_x[keep], inv_y[keep]
+            result[act[done]] = np.minimum(t_new[done], lim[done])
+            live &= ~done
+            # Finished rays keep riding along until enough have finished to make a gather pay.
+            if live.sum() * 2 <= live.size:
+                act, f, k = act[live], f[live], k[live]
+                live = np.ones(act.size, dtype=bool)
+        if not live.any():
+            break
     out: FloatArray = result * index.resolution_m
     return out
 
 
-def _walk_one_cell(
-    blocked: BoolArray,
-    o: FloatArray,
-    d: FloatArray,
-    t: FloatArray,
-    c: IntArray,
-    r: IntArray,
-    step_c: IntArray,
-    step_r: IntArray,
-    inv_x: FloatArray,
-    inv_y: FloatArray,
-) -> tuple[BoolArray, FloatArray, IntArray, IntArray]:
-    """Advance each ray to the next cell; return (hit, t at the new cell's entry, column, row)."""
-    bound_x = c + (step_c > 0)
-    bound_y = r + (step_r > 0)
-    # inv_* is inf for an axis-parallel ray: that boundary is never crossed.
+def _walk_one_cell(blocked: BoolArray, f: FloatArray, k: IntArray) -> tuple[BoolArray, FloatArray, IntArray, IntArray]:
+    """Advance each ray to the next cell; return (hit, t at the new cell's entry, column, row).
+
+    ``f`` and ``k`` are the ray state of ``cast_grid``; an axis-parallel ray has inf in
+    ``inv`` and never crosses that axis' boundaries.
+    """
+    c, r, step_c, step_r = k[:, 0], k[:, 1], k[:, 2], k[:, 3]
+    t = f[:, 6]
     with np.errstate(invalid="ignore"):
-        tx = np.maximum(np.where(np.isfinite(inv_x), (bound_x - o[:, 0]) * inv_x, np.inf), t)
-        ty = np.maximum(np.where(np.isfinite(inv_y), (bound_y - o[:, 1]) * inv_y, np.inf), t)
+        tx = np.where(np.isfinite(f[:, 4]), (c + (step_c > 0) - f[:, 0]) * f[:, 4], np.inf)
+        ty = np.where(np.isfinite(f[:, 5]), (r + (step_r > 0) - f[:, 1]) * f[:, 5], np.inf)
+    tx = np.maximum(tx, t)
+    ty = np.maximum(ty, t)
     corner = np.abs(tx - ty) <= _CORNER_EPS
-    go_x = (tx < ty) & ~corner
-    go_y = (ty < tx) & ~corner
-    t_new = np.minimum(tx, ty)
+    go_x = (tx < ty) | corner
+    go_y = (ty < tx) | corner
     h, w = blocked.shape
-    nc = np.clip(c + np.where(go_x | corner, step_c, 0), 0, w - 1)
-    nr = np.clip(r + np.where(go_y | corner, step_r, 0), 0, h - 1)
-    hit = blocked[nr, nc]
-    # Through a corner: either side cell closes the gap.
-    side = corner & (blocked[r, nc] | blocked[nr, c])
-    return hit | side, t_new, nc, nr
+    nc = np.clip(c + np.where(go_x, step_c, 0), 0, w - 1)
+    nr = np.clip(r + np.where(go_y, step_r, 0), 0, h - 1)
+    hit = blocked[nr, nc] | (corner & (blocked[r, nc] | blocked[nr, c]))
+    return hit, np.minimum(tx, ty), nc, nr
 
 
 def cast_grid_reference(index: GridIndex, origin: FloatArray, direction: FloatArray, max_range: float) -> float:

@@ -51,12 +51,10 @@ def scan_all(
     rng: np.random.Generator,
 ) -> Scans:
     """Scan from every robot at ``positions`` (N, 2) [m; world] with headings ``yaws`` (N,) [rad]."""
-    n, b = positions.shape[0], spec.beams
     world_angles = yaws[:, None] + spec.angles[None, :]
-    dirs = np.stack((np.cos(world_angles), np.sin(world_angles)), axis=-1).reshape(-1, 2)
-    origins = np.repeat(positions, b, axis=0)
-    ranges = world.cast(origins, dirs, spec.max_range_m).reshape(n, b)
-    body = _robot_bodies(positions, dirs.reshape(n, b, 2), robot_radius_m)
+    dirs = np.stack((np.cos(world_angles), np.sin(world_angles)), axis=-1)
+    ranges = world.cast(positions, dirs, spec.max_range_m)
+    body = _robot_bodies(positions, dirs, robot_radius_m)
     robot_hit = body < ranges
     ranges = np.minimum(ranges, body)
     if spec.noise_std_m > 0.0:

@@ -77,7 +77,9 @@ class SimRunner:
             try:
                 rid = keys.parse_alive(item.key)
             except ValueError as exc:
-                self._reject(str(exc))
+                # A malformed token was already counted when it appeared; its removal is not news.
+                if not item.deleted:
+                    self._reject(str(exc))
                 return
             if rid >= self.cfg.robots.count:
                 self._reject(f"liveliness of unknown robot {rid}")
@@ -94,8 +96,11 @@ class SimRunner:
         except (ValueError, DecodeError) as exc:
             self._reject(f"{item.key}: {exc}")
             return
-        if key.robot_id != cmd.robot_id or cmd.robot_id >= self.cfg.robots.count:
-            self._reject(f"{item.key}: cmd_vel for robot {cmd.robot_id} (team has {self.cfg.robots.count})")
+        if key.robot_id != cmd.robot_id:
+            self._reject(f"{item.key}: payload is for robot {cmd.robot_id}, key for robot {key.robot_id}")
+            return
+        if cmd.robot_id >= self.cfg.robots.count:
+            self._reject(f"{item.key}: unknown robot {cmd.robot_id} (team has {self.cfg.robots.count})")
             return
         self.cmds[cmd.robot_id] = _Cmd(cmd.tick, (cmd.vx_mps, cmd.vy_mps), cmd.yaw_rate_rps, time.monotonic())
 

@@ -27,8 +27,11 @@ class World(ABC):
     """(x_min, y_min, x_max, y_max) [m]; outside is obstacle."""
 
     @abstractmethod
-    def cast(self, origins: Points, dirs: Points, max_range: float) -> FloatArray:
-        """Range (R,) [m] from ``origins`` (R, 2) along unit ``dirs`` (R, 2); ``max_range`` if no hit."""
+    def cast(self, origins: Points, dirs: FloatArray, max_range: float) -> FloatArray:
+        """Range (N, B) [m] from each origin (N, 2) along its unit ``dirs`` (N, B, 2); ``max_range`` if no hit.
+
+        A ray from inside an obstacle returns 0.
+        """
 
     @abstractmethod
     def segment_clear(self, p: Points, q: Points) -> BoolArray:
@@ -100,17 +103,16 @@ class PolygonWorld(World):
         """All obstacle edges, bounds included: start and end points (M, 2) [m]."""
         return self._seg_a, self._seg_b
 
-    def cast(self, origins: Points, dirs: Points, max_range: float) -> FloatArray:
+    def cast(self, origins: Points, dirs: FloatArray, max_range: float) -> FloatArray:
         """See ``World.cast``; segments farther than ``max_range`` are culled per origin."""
-        out = np.empty(origins.shape[0])
-        unique, inverse = np.unique(origins, axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
-        for k, origin in enumerate(unique):
-            rows = np.flatnonzero(inverse == k)
-            near = polygons.point_segment_distance_each(origin, self._seg_a, self._seg_b) <= max_range
-            out[rows] = polygons.cast_segments(origin, dirs[rows], max_range, self._seg_a[near], self._seg_b[near])
+        out = np.empty(dirs.shape[:2])
         inside = ~self.free_mask(origins)
-        out[inside] = 0.0
+        for k, origin in enumerate(origins):
+            if inside[k]:
+                out[k] = 0.0
+                continue
+            near = polygons.point_segment_distance_each(origin, self._seg_a, self._seg_b) <= max_range
+            out[k] = polygons.cast_segments(origin, dirs[k], max_range, self._seg_a[near], self._seg_b[near])
         return out
 
     def segment_clear(self, p: Points, q: Points) -> BoolArray:
@@ -149,9 +151,12 @@ class GridWorld(World):
         self.bounds = (ox, oy, ox + w * self.resolution_m, oy + h * self.resolution_m)
         self.index = GridIndex.build(obstacle, self.resolution_m, self.origin_xy)
 
-    def cast(self, origins: Points, dirs: Points, max_range: float) -> FloatArray:
+    def cast(self, origins: Points, dirs: FloatArray, max_range: float) -> FloatArray:
         """See ``World.cast``."""
-        return cast_grid(self.index, origins, dirs, np.full(origins.shape[0], float(max_range)))
+        n, b = dirs.shape[:2]
+        rep = np.repeat(origins, b, axis=0)
+        flat = cast_grid(self.index, rep, dirs.reshape(-1, 2), np.full(n * b, float(max_range)))
+        return flat.reshape(n, b)
 
     def segment_clear(self, p: Points, q: Points) -> BoolArray:
         """See ``World.segment_clear``: a supercover walk from p to q with diagonal gaps closed."""
