@@ -15,10 +15,16 @@ from realm_swarm import __version__
 from realm_swarm.config import Config, ConfigError, load_config
 
 
-def _bench(_: argparse.Namespace) -> int:
-    from realm_swarm import bench
+def _bench(args: argparse.Namespace) -> int:
+    if args.only in (None, "core"):
+        from realm_swarm import bench
 
-    bench.run()
+        bench.run()
+    if args.only in (None, "sim"):
+        from sim_server import bench as sim_bench
+
+        print()
+        sim_bench.run()
     return 0
 
 
@@ -93,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"realm-swarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="time the math core and the simulator against baselines; print a table")
+    bench.add_argument("--only", choices=("core", "sim"), help="run one part only")
     bench.set_defaults(func=_bench)
     sim = sub.add_parser("sim", help="run the simulator process (world, lidar, physics, truth) over Zenoh")
     sim.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import ndimage
 
 from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray, Points
@@ -33,6 +34,9 @@ class GridIndex:
 
     blocked: BoolArray
     clear: FloatArray
+    runs: NDArray[np.int32]
+    """(4, H + 2, W + 2) free strip lengths [cells] towards +x, -x, +y, -y: how many cells,
+    starting at this one, are free in this row (column) and the rows (columns) either side."""
     resolution_m: float
     origin_xy: tuple[float, float]
 
@@ -41,7 +45,14 @@ class GridIndex:
         """Index an (H, W) obstacle mask whose outside counts as obstacle."""
         padded = np.pad(np.asarray(obstacle, dtype=bool), 1, constant_values=True)
         clear = np.asarray(ndimage.distance_transform_edt(~padded), dtype=np.float64)
-        return cls(padded, clear, float(resolution_m), (float(origin_xy[0]), float(origin_xy[1])))
+        free = ~padded
+        runs = np.stack((
+            _strip_runs(free),
+            _strip_runs(free[:, ::-1])[:, ::-1],
+            _strip_runs(free.T).T,
+            _strip_runs(free.T[:, ::-1])[:, ::-1].T,
+        ))
+        return cls(padded, clear, runs, float(resolution_m), (float(origin_xy[0]), float(origin_xy[1])))
 
     def to_cells(self, points: Points) -> FloatArray:
         """(N, 2) world points [m] to padded continuous cell coordinates (u = column, v = row)."""
@@ -54,6 +65,18 @@ class GridIndex:
         col = np.clip(np.floor(uv[:, 0]).astype(np.intp), 0, w - 1)
         row = np.clip(np.floor(uv[:, 1]).astype(np.intp), 0, h - 1)
         return col, row
+
+
+def _strip_runs(free: BoolArray) -> NDArray[np.int32]:
+    """Free cells from each cell towards +column in its row and both neighbour rows (0 on the rim)."""
+    h, w = free.shape
+    run = np.zeros((h, w), dtype=np.int32)
+    run[:, w - 1] = free[:, w - 1]
+    for c in range(w - 2, -1, -1):
+        run[:, c] = (run[:, c + 1] + 1) * free[:, c]
+    strip = np.zeros_like(run)
+    strip[1:-1] = np.minimum(np.minimum(run[:-2], run[1:-1]), run[2:])
+    return strip
 
 
 def cast_grid(index: GridIndex, origins: Points, dirs: Points, max_range: FloatArray) -> FloatArray:
@@ -76,7 +99,12 @@ def cast_grid(index: GridIndex, origins: Points, dirs: Points, max_range: FloatA
     # Per-ray state in two arrays so compaction is two gathers: floats and ints.
     # floats: ox, oy, dx, dy, inv_x, inv_y, t, lim; ints: column, row, step_c, step_r.
     f = np.column_stack((start[act], d, inv, np.zeros(act.size), cap[act]))
-    k = np.column_stack((col[act], row[act], np.where(d[:, 0] > 0, 1, -1), np.where(d[:, 1] > 0, 1, -1)))
+    # Major axis picks the strip table: 0 +x, 1 -x, 2 +y, 3 -y.
+    x_major = np.abs(d[:, 0]) >= np.abs(d[:, 1])
+    table = np.where(x_major, np.where(d[:, 0] > 0, 0, 1), np.where(d[:, 1] > 0, 2, 3))
+    k = np.column_stack((
+        col[act], row[act], np.where(d[:, 0] > 0, 1, -1), np.where(d[:, 1] > 0, 1, -1), table, x_major,
+    ))
     k = k.astype(np.intp)
     live = np.ones(act.size, dtype=bool)
     while act.size:
@@ -87,6 +115,7 @@ def cast_grid(index: GridIndex, origins: Points, dirs: Points, max_range: FloatA
         p = f[:, 0:2] + t[:, None] * f[:, 2:4]
         off = p - (k[:, 0:2] + 0.5)
         jump = index.clear[r, c] - (np.sqrt(0.5) + 1e-6) - np.hypot(off[:, 0], off[:, 1])
+        jump = np.maximum(jump, _strip_jump(index, f, k, p))
         far = jump >= _MIN_JUMP
         # Jump: the disc of radius ``jump`` round the point is free, so land anywhere in it.
         t_far = np.minimum(t + jump, lim)
@@ -101,12 +130,39 @@ def cast_grid(index: GridIndex, origins: Points, dirs: Points, max_range: FloatA
             result[act[done]] = np.minimum(t_new[done], lim[done])
             live &= ~done
             # Finished rays keep riding along until enough have finished to make a gather pay.
-            if live.sum() * 2 <= live.size:
+            if live.sum() * 4 <= live.size * 3:
                 act, f, k = act[live], f[live], k[live]
                 live = np.ones(act.size, dtype=bool)
         if not live.any():
             break
     out: FloatArray = result * index.resolution_m
+    return out
+
+
+def _strip_jump(index: GridIndex, f: FloatArray, k: IntArray, p: FloatArray) -> FloatArray:
+    """Distance [cells] each ray can go while staying inside its free 3-cell-wide strip.
+
+    A ray along its major axis from cell (r, c) stays in rows r - 1 .. r + 1 (x-major) until
+    it crosses their outer edges, and those rows are free for ``runs`` cells ahead: the
+    shorter of the two exits is free (minus a hair, so the walk takes the next cell).
+    """
+    c, r, step_c, step_r, table, x_major = k[:, 0], k[:, 1], k[:, 2], k[:, 3], k[:, 4], k[:, 5].astype(bool)
+    run = index.runs[table, r, c].astype(np.float64)
+    major_pos = np.where(x_major, p[:, 0], p[:, 1])
+    major_cell = np.where(x_major, c, r)
+    major_step = np.where(x_major, step_c, step_r)
+    major_inv = np.abs(np.where(x_major, f[:, 4], f[:, 5]))
+    minor_pos = np.where(x_major, p[:, 1], p[:, 0])
+    minor_cell = np.where(x_major, r, c)
+    minor_step = np.where(x_major, step_r, step_c)
+    minor_inv = np.abs(np.where(x_major, f[:, 5], f[:, 4]))
+    # End of the free run along the major axis (cell-boundary coordinate).
+    major_end = np.where(major_step > 0, major_cell + run, major_cell + 1 - run)
+    minor_end = np.where(minor_step > 0, minor_cell + 2, minor_cell - 1)
+    with np.errstate(invalid="ignore"):
+        t_major = np.abs(major_end - major_pos) * major_inv
+        t_minor = np.where(np.isfinite(minor_inv), np.abs(minor_end - minor_pos) * minor_inv, np.inf)
+    out: FloatArray = np.where(run > 0, np.minimum(t_major, t_minor) - 1e-7, 0.0)
     return out
 
 

@@ -56,7 +56,7 @@ def lockstep_runs(tmp_path_factory):
 
 
 def test_lockstep_sim_moves_robots_as_commanded(lockstep_runs):
-    out, records, code = lockstep_runs[0]
+    out, _records, code = lockstep_runs[0]
     assert code == 0, (out / "logs" / "sim.log").read_text()
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert len(lines) == 20
@@ -147,6 +147,50 @@ def test_sim_survives_bad_input_on_every_subscribed_key_and_counts_it(tmp_path):
     assert summary["status"] == "interrupted"
     assert summary["invalid_messages"] == len(bad) + 1
     log = (out / "logs" / "sim.log").read_text()
-    for needle in ("not valid msgpack", "must be finite", "schema version 0", "expected a map", "(team has 2)", "key for robot 1",
-                   "exceeds", "not a liveliness key"):
+    needles = ("not valid msgpack", "must be finite", "schema version 0", "expected a map", "(team has 2)",
+               "key for robot 1", "exceeds", "not a liveliness key")
+    for needle in needles:
         assert needle in log, needle
+
+
+WORLD_ARGS = [
+    ("two_room", ["--set", 'world.builtin="two_room"']),
+    ("office", ["--set", 'world.builtin="office"']),
+    ("large", ["--set", 'world.builtin="large"']),
+    ("forest", ["--set", 'world.builtin="forest"']),
+    ("map", ["--map", str(Path(__file__).resolve().parents[3] / "shared/maps/aws_small_house/map.yaml")]),
+]
+
+
+@pytest.mark.parametrize(("name", "world_args"), WORLD_ARGS, ids=[w[0] for w in WORLD_ARGS])
+def test_realm_sim_runs_on_every_builtin_world_and_a_map_file(tmp_path, name, world_args):
+    if name == "map" and not Path(world_args[1]).exists():
+        pytest.skip(f"shared map {world_args[1]} not present")
+    out = tmp_path / "run"
+    sim = spawn(
+        ["-m", "realm_swarm.cli", "sim", "--duration", "0.5", "--out", str(out), *world_args,
+         *loopback_args(free_port(), listen=True)],
+        tmp_path / "sim.log",
+    )
+    with running(sim):
+        wait_for(lambda: sim.poll() is not None, 60, f"realm sim on {name} to finish")
+    assert sim.returncode == 0, (tmp_path / "sim.log").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["ticks"] == 5
+    assert summary["world"] == (name if name != "map" else "map")
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 5 and json.loads(lines[0])["true_connected"]
+
+
+def test_realm_sim_reports_a_bad_map_and_exits_nonzero(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("image: missing.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
+                   "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    out = tmp_path / "run"
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--map", str(bad), "--out", str(out),
+                 *loopback_args(free_port(), listen=True)], tmp_path / "sim.log")
+    with running(sim):
+        wait_for(lambda: sim.poll() is not None, 60, "realm sim to fail")
+    assert sim.returncode == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "missing.pgm" in summary["error"]

@@ -135,7 +135,7 @@ def test_auto_starts_are_clear_spaced_and_connected():
 
 
 def test_bad_starts_are_refused_with_the_robot_named():
-    with pytest.raises(StartError, match="robot 1: start .* inside an obstacle"):
+    with pytest.raises(StartError, match=r"robot 1: start .* inside an obstacle"):
         check_starts(ROOM, np.array([[1.0, 1.0], [5.0, 4.0]]), 0.3)
     with pytest.raises(StartError, match=r"robot 0: start .* 0\.10 m from an obstacle"):
         check_starts(ROOM, np.array([[4.8, 4.0]]), 0.3)

@@ -138,7 +138,7 @@ def grid_reference_by_boxes(world: GridWorld, o, d, max_range):
     """First obstacle square the ray touches (closed squares, outside the image is obstacle)."""
     res = world.resolution_m
     ox, oy = world.origin_xy
-    h, w = world.obstacle.shape
+    _h, _w = world.obstacle.shape
     padded = np.pad(world.obstacle, 1, constant_values=True)
     best = max_range
     rows, cols = np.nonzero(padded)
@@ -259,6 +259,6 @@ def test_builtin_worlds_free_space_is_one_piece():
         xs, ys = np.meshgrid(np.arange(x0 + 0.1, x1, 0.2), np.arange(y0 + 0.1, y1, 0.2))
         pts = np.column_stack((xs.ravel(), ys.ravel()))
         free = ndimage.distance_transform_edt(world.free_mask(pts).reshape(xs.shape)) * 0.2 >= 0.35
-        labels, count = ndimage.label(free)
+        labels, _count = ndimage.label(free)
         sizes = np.bincount(labels.ravel())[1:]
         assert sizes.max() / free.sum() > 0.9, name

@@ -63,7 +63,7 @@ def test_polygon_toml_errors_name_the_problem(tmp_path, text, needle):
 def test_missing_world_and_map_files_are_clear_errors(tmp_path):
     with pytest.raises(WorldFileError, match="cannot read"):
         load_polygon_toml(tmp_path / "nope.toml")
-    with pytest.raises(MapError, match="nope.yaml"):
+    with pytest.raises(MapError, match=r"nope\.yaml"):
         load_map_world(tmp_path / "nope.yaml")
 
 
