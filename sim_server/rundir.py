@@ -1,6 +1,7 @@
 """The truth side of the run directory: ``metrics.jsonl`` per tick and ``summary.json``.
 
-Field names follow ../shared/DESIGN.md. Agent-side fields (``weighted_lambda2``,
+Field names follow ../shared/DESIGN.md; ``true_los`` (pairs in true line of sight, at any
+range) is extra, for judging the agents' edges. Agent-side fields (``weighted_lambda2``,
 ``lambda2_est``, estimator errors, control step times, bytes, false edges, goals) are
 ``null`` here until the agents report them.
 """
@@ -11,6 +12,8 @@ import json
 import math
 from pathlib import Path
 from typing import Any, TextIO
+
+import numpy as np
 
 from sim_server.sim import Observation
 
@@ -24,6 +27,7 @@ def tick_record(obs: Observation, collisions: int) -> dict[str, Any]:
         "tick": obs.tick,
         "positions": {str(i): [float(x), float(y)] for i, (x, y) in enumerate(obs.positions)},
         "true_edges": [list(e) for e in obs.truth.edges],
+        "true_los": [[int(i), int(j)] for i, j in zip(*np.nonzero(np.triu(obs.truth.los, k=1)), strict=True)],
         "true_connected": obs.truth.connected,
         "true_lambda2": obs.truth.lambda2,
         "weighted_lambda2": None,

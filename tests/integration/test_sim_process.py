@@ -65,7 +65,7 @@ def test_lockstep_sim_moves_robots_as_commanded(lockstep_runs):
         for i, (x0, y0) in enumerate([(3.0, 5.0), (6.0, 5.0)]):
             vx, vy = VEL[i]
             assert line["positions"][str(i)] == pytest.approx([x0 + vx * 0.1 * tick, y0 + vy * 0.1 * tick], abs=1e-9)
-        assert line["true_connected"] and line["true_edges"] == [[0, 1]]
+        assert line["true_connected"] and line["true_edges"] == [[0, 1]] and line["true_los"] == [[0, 1]]
         assert line["true_lambda2"] == pytest.approx(2.0)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["ticks"] == 20
