@@ -69,6 +69,7 @@ def parse_robot(key: str) -> RobotKey:
 def parse_alive(key: str) -> int:
     """Robot id of a liveliness key; ValueError if it is not one."""
     parts = str(key).split("/")
-    if len(parts) != 4 or parts[0] != "realm" or parts[2] != "alive" or not _ID.fullmatch(parts[3]):
+    shaped = len(parts) == 4 and parts[0] == "realm" and parts[2] == "alive"
+    if not (shaped and _SWARM.fullmatch(parts[1]) and _ID.fullmatch(parts[3])):
         raise ValueError(f"not a liveliness key: {key!r}")
     return int(parts[3])

@@ -31,6 +31,7 @@ MAX_ROBOTS = 1024
 MAX_BEAMS = 8192
 """Largest scan accepted."""
 MAX_TICK = 2**48
+RADIO_MODELS = ("range", "range+los", "none")
 
 
 @dataclass(frozen=True)
@@ -230,7 +231,10 @@ class Links:
             delay = get_float(f"{k}.links[{n}]", item, "delay_s", 0.0, 60.0)
             links.append(Link(min(a, b), max(a, b), loss, delay))
         tick, t_s = get_int(k, d, "tick", 0, MAX_TICK), get_float(k, d, "t_s", 0.0)
-        return cls(tick, t_s, get_str(k, d, "model", 32), tuple(links))
+        model = get_str(k, d, "model", 32)
+        if model not in RADIO_MODELS:
+            raise DecodeError(f"{k}.model: {model!r} is not one of {list(RADIO_MODELS)}")
+        return cls(tick, t_s, model, tuple(links))
 
 
 @dataclass(frozen=True)

@@ -96,6 +96,11 @@ class Simulator:
         self.coverage = Coverage(self.world, starts, radius, cfg.lidar.max_range_m, cfg.coverage.cell_m)
         self.counters = Counters()
         self._was_blocked = np.zeros(cfg.robots.count, dtype=bool)
+        for k, o in enumerate(cfg.radio.link):
+            if o.a == o.b or not (0 <= o.a < cfg.robots.count and 0 <= o.b < cfg.robots.count):
+                raise ValueError(
+                    f"radio.link[{k}]: a={o.a}, b={o.b} must be two different robots in [0, {cfg.robots.count})"
+                )
         overrides = {(min(o.a, o.b), max(o.a, o.b)): o for o in cfg.radio.link}
         self._link_params = {k: (o.loss, o.delay_s) for k, o in overrides.items()}
 

@@ -168,6 +168,9 @@ def test_simulator_radio_models():
         sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
         links = sim.sense().links
         assert len(links) == expect, model
+    bad = load_config(None, [*base, "radio.link=[{a = 1, b = 5, loss = 0.5}]"])
+    with pytest.raises(ValueError, match=r"radio.link\[0\]: a=1, b=5"):
+        Simulator(bad, load_world(bad), np.random.default_rng(0))
     cfg = load_config(None, [*base, 'radio.model="range"', "radio.loss=0.25"])
     sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
     assert {link.loss for link in sim.sense().links} == {0.25}
