@@ -119,7 +119,11 @@ def cast_grid(index: GridIndex, origins: Points, dirs: Points, max_range: FloatA
         far = jump >= _MIN_JUMP
         # Jump: the disc of radius ``jump`` round the point is free, so land anywhere in it.
         t_far = np.minimum(t + jump, lim)
-        c_far, r_far = index.cell_of(f[:, 0:2] + t_far[:, None] * f[:, 2:4])
+        # A live ray's jump lands in free space inside the ring; finished rays never jump
+        # (their cell is blocked, so the jump is negative), so no clamping is needed.
+        land = f[:, 0:2] + t_far[:, None] * f[:, 2:4]
+        c_far = np.floor(land[:, 0]).astype(np.intp)
+        r_far = np.floor(land[:, 1]).astype(np.intp)
         hit, t_walk, c_walk, r_walk = _walk_one_cell(index.blocked, f, k)
         t_new = np.where(far, t_far, t_walk)
         f[:, 6] = t_new
@@ -182,6 +186,8 @@ def _walk_one_cell(blocked: BoolArray, f: FloatArray, k: IntArray) -> tuple[Bool
     corner = np.abs(tx - ty) <= _CORNER_EPS
     go_x = (tx < ty) | corner
     go_y = (ty < tx) | corner
+    # Live rays stop on the obstacle ring round the map; finished ones ride along until the
+    # next compaction and must not walk off the array.
     h, w = blocked.shape
     nc = np.clip(c + np.where(go_x, step_c, 0), 0, w - 1)
     nr = np.clip(r + np.where(go_y, step_r, 0), 0, h - 1)
