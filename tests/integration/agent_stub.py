@@ -15,7 +15,7 @@ from types import FrameType
 
 from realm_swarm import keys
 from realm_swarm.config import ZenohConfig
-from realm_swarm.messages import CmdVel, Odom, Scan
+from realm_swarm.messages import CmdVel, Odom, Scan, TruthMsg
 from realm_swarm.transport import Bus, zenoh_config
 
 
@@ -42,12 +42,18 @@ def main() -> int:
     try:
         bus.subscribe(keys.robot(args.swarm, args.id, "scan"))
         bus.subscribe(keys.robot(args.swarm, args.id, "odom"))
+        bus.subscribe(keys.sim(args.swarm, "truth"))
         bus.declare_token(keys.alive(args.swarm, args.id))
         with open(args.out, "w", encoding="utf-8") as out:
             while not stop.is_set():
                 try:
                     item = bus.inbox.get(timeout=0.1)
                 except queue.Empty:
+                    continue
+                if item.key.endswith("/truth"):
+                    truth = TruthMsg.from_bytes(item.payload)
+                    pos = {str(i): list(p) for i, p in truth.positions.items()}
+                    out.write(json.dumps({"truth": truth.tick, "positions": pos, "edges": truth.true_edges}) + "\n")
                     continue
                 if item.key.endswith("/odom"):
                     odom = Odom.from_bytes(item.payload)

@@ -84,6 +84,11 @@ def test_stub_agents_saw_their_scans_and_odometry_over_zenoh(lockstep_runs):
         assert set(range(20)) <= set(scans) and set(range(20)) <= set(odoms)
         for tick, (x, y) in odoms.items():
             assert [x, y] == pytest.approx(metrics[tick]["positions"][str(i)], abs=1e-12)
+        truths = {r["truth"]: r for r in seen if "truth" in r}
+        assert set(range(20)) <= set(truths)
+        for tick in range(20):
+            assert truths[tick]["positions"] == metrics[tick]["positions"]
+            assert truths[tick]["edges"] == metrics[tick]["true_edges"]
         # The two robots face each other 3 m apart: each scan has returns marked as the other robot.
         assert all(scans[t]["robot_hits"] >= 3 for t in range(20))
         assert all(scans[t]["beams"] == 360 for t in range(20))
@@ -194,3 +199,33 @@ def test_realm_sim_reports_a_bad_map_and_exits_nonzero(tmp_path):
     assert sim.returncode == 1
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "failed" and "missing.pgm" in summary["error"]
+
+
+def test_real_time_sim_serves_scans_and_follows_commands(tmp_path):
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    port = free_port()
+    out = tmp_path / "run"
+    sim = spawn(
+        ["-m", "realm_swarm.cli", "sim", "--duration", "3", "--out", str(out), "--set", f'run.swarm="{swarm}"',
+         "--set", "robots.count=1", "--set", "robots.starts=[[2.0, 2.0]]", *loopback_args(port, listen=True)],
+        tmp_path / "sim.log",
+    )
+    rec = tmp_path / "stub.jsonl"
+    stub = spawn(
+        ["-m", "tests.integration.agent_stub", "--swarm", swarm, "--id", "0", "--vx", "0.5", "--out", str(rec),
+         *loopback_args(port, listen=False)[2:]],
+        tmp_path / "stub.log",
+    )
+    with running(sim, stub):
+        wait_for(lambda: sim.poll() is not None, 60, "the real-time sim to finish")
+    assert sim.returncode == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks"] == 30 and not summary["lockstep"]
+    seen = [json.loads(x) for x in rec.read_text().splitlines()]
+    scans = [r for r in seen if "scan" in r]
+    odoms = sorted((r["odom"], r["x"]) for r in seen if "odom" in r)
+    assert len(scans) >= 20  # the stub joined late at worst by a second
+    # Once commands flow, x grows by 0.5 m/s * 0.1 s per tick (a few ticks may miss the answer).
+    (t0, x0), (t1, x1) = odoms[0], odoms[-1]
+    steps = (x1 - x0) / 0.05
+    assert t1 - t0 - 5 <= steps <= t1 - t0 + 1e-6
