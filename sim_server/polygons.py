@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from realm_swarm.arraytypes import BoolArray, FloatArray, Points
+from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray, Points
 
 # Segment-parameter slack so a ray through a shared vertex of two edges hits one of them
 # despite rounding (a few ulps at world scale), never slipping between them.
@@ -95,11 +95,11 @@ def point_segment_distance(points: Points, seg_a: Points, seg_b: Points) -> Floa
     return dist
 
 
-def points_in_polygons(points: Points, seg_a: Points, seg_b: Points) -> BoolArray:
-    """(P,) even-odd inside test of points (P, 2) against the closed rings made of the edges.
+def points_in_polygons(points: Points, seg_a: Points, seg_b: Points, ring_starts: IntArray) -> BoolArray:
+    """(P,) True where a point (P, 2) is inside at least one ring (even-odd within each ring).
 
-    The edges of all rings may be passed together: with even-odd counting a point inside
-    one ring and outside the others is inside, which is what disjoint obstacles need.
+    The rings' edges are passed together; ring k's edges start at ``ring_starts[k]``.
+    Counting per ring keeps overlapping obstacles solid where they overlap.
     """
     if seg_a.shape[0] == 0:
         return np.zeros(points.shape[0], dtype=bool)
@@ -110,8 +110,9 @@ def points_in_polygons(points: Points, seg_a: Points, seg_b: Points) -> BoolArra
     straddle = (ay > y) != (by > y)
     with np.errstate(divide="ignore", invalid="ignore"):
         x_cross = ax + (y - ay) * (bx - ax) / (by - ay)
-    crossings = straddle & (x < x_cross)
-    inside: BoolArray = (crossings.sum(axis=1) % 2) == 1
+    crossings = (straddle & (x < x_cross)).astype(np.intp)
+    per_ring = np.add.reduceat(crossings, ring_starts, axis=1)
+    inside: BoolArray = ((per_ring % 2) == 1).any(axis=1)
     return inside
 
 

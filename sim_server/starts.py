@@ -45,6 +45,8 @@ def auto_starts(
     of an earlier one, so the true graph starts connected. Raises StartError if the free
     space round the anchor is too small.
     """
+    # Never closer than two radii plus a margin, whatever spacing was asked for.
+    spacing_m = max(spacing_m, 2.0 * radius_m + 0.1)
     reach = int(np.ceil(np.sqrt(count) * 4 + 6))
     offsets = np.array([(i, j) for i in range(-reach, reach + 1) for j in range(-reach, reach + 1)], dtype=float)
     order = np.argsort(np.hypot(offsets[:, 0], offsets[:, 1]), kind="stable")

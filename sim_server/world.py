@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from realm_swarm.arraytypes import BoolArray, FloatArray, Points
+from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray, Points
 from realm_swarm.validate import finite_array
 from sim_server import polygons
 from sim_server.gridcast import GridIndex, cast_grid
@@ -60,6 +60,12 @@ class Polygon:
 
     def __post_init__(self) -> None:
         v = finite_array("polygon vertices", self.vertices, ndim=2, last_dim=2, min_rows=3)
+        # A repeated vertex (e.g. the ring closed by repeating the first) makes a zero-length edge.
+        keep = np.any(v != np.roll(v, 1, axis=0), axis=1)
+        v = v[keep]
+        area = 0.5 * abs(float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])))
+        if v.shape[0] < 3 or area < 1e-9:
+            raise ValueError(f"polygon vertices: need at least 3 distinct vertices enclosing an area, got {v.tolist()}")
         object.__setattr__(self, "vertices", v)
 
     def edges(self) -> tuple[Points, Points]:
@@ -85,6 +91,7 @@ class PolygonWorld(World):
     _seg_b: Points = field(init=False, repr=False)
     _ring_a: Points = field(init=False, repr=False)
     _ring_b: Points = field(init=False, repr=False)
+    _ring_starts: IntArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         x0, y0, x1, y1 = (float(b) for b in self.bounds)
@@ -93,6 +100,8 @@ class PolygonWorld(World):
         self.bounds = (x0, y0, x1, y1)
         outer = rectangle(x0, y0, x1, y1).edges()
         rings = [p.edges() for p in self.obstacles]
+        sizes = [r[0].shape[0] for r in rings]
+        self._ring_starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.intp)
         self._ring_a = np.concatenate([r[0] for r in rings]) if rings else np.zeros((0, 2))
         self._ring_b = np.concatenate([r[1] for r in rings]) if rings else np.zeros((0, 2))
         self._seg_a = np.concatenate((outer[0], self._ring_a))
@@ -128,10 +137,11 @@ class PolygonWorld(World):
         return out
 
     def free_mask(self, centres: Points) -> BoolArray:
-        """See ``World.free_mask``; points on an obstacle edge count as free."""
+        """See ``World.free_mask``; a point exactly on an obstacle edge may count either way."""
         x0, y0, x1, y1 = self.bounds
         in_bounds = (centres[:, 0] > x0) & (centres[:, 0] < x1) & (centres[:, 1] > y0) & (centres[:, 1] < y1)
-        free: BoolArray = in_bounds & ~polygons.points_in_polygons(centres, self._ring_a, self._ring_b)
+        inside = polygons.points_in_polygons(centres, self._ring_a, self._ring_b, self._ring_starts)
+        free: BoolArray = in_bounds & ~inside
         return free
 
 

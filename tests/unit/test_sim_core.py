@@ -80,7 +80,7 @@ def test_physics_stops_a_robot_at_a_wall_and_never_tunnels():
 
 
 def test_physics_robot_robot_collision_stops_both_movers():
-    pos = np.array([[1.0, 5.0], [1.8, 5.0], [3.0, 3.0]])
+    pos = np.array([[1.0, 5.0], [1.7, 5.0], [3.0, 3.0]])
     vel = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]])
     res = move(ROOM, pos, vel, 0.1, 1.0, 0.3)
     assert res.blocked_robot[0] and res.blocked_robot[1] and not res.blocked_robot[2]
@@ -174,3 +174,38 @@ def test_simulator_radio_models():
     cfg = load_config(None, [*base, 'radio.model="range"', "radio.loss=0.25"])
     sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
     assert {link.loss for link in sim.sense().links} == {0.25}
+
+
+def test_physics_discs_cannot_swap_through_each_other_in_one_big_step():
+    pos = np.array([[5.0, 9.0], [5.8, 9.0]])
+    res = move(ROOM, pos, np.array([[1.0, 0.0], [-1.0, 0.0]]), 1.0, 1.0, 0.3)
+    assert res.blocked_robot.all()
+    np.testing.assert_allclose(res.positions, pos)
+
+
+def test_physics_robots_that_start_too_close_may_separate():
+    pos = np.array([[5.0, 9.0], [5.4, 9.0]])
+    res = move(ROOM, pos, np.array([[-0.5, 0.0], [0.5, 0.0]]), 0.1, 1.0, 0.3)
+    assert not res.blocked_robot.any()
+    np.testing.assert_allclose(res.positions, [[4.95, 9.0], [5.45, 9.0]])
+
+
+def test_physics_disc_does_not_clip_a_wall_corner():
+    # The wall x in [4.9, 5.1], y <= 8 ends at y = 8; pass its tip at 0.25 m with r = 0.3.
+    start = np.array([[4.5, 8.25]])
+    res = move(ROOM, start, np.array([[1.0, 0.0]]), 1.0, 1.0, 0.3)
+    assert res.blocked_obstacle[0]
+
+
+def test_overlapping_obstacles_stay_solid_where_they_overlap():
+    world = PolygonWorld("overlap", (0.0, 0.0, 20.0, 20.0), [rectangle(5, 5, 10, 10), rectangle(8, 8, 12, 12)])
+    pts = np.array([[9.0, 9.0], [6.0, 6.0], [11.0, 11.0], [13.0, 13.0]])
+    np.testing.assert_array_equal(world.free_mask(pts), [False, False, False, True])
+    with pytest.raises(StartError, match="inside an obstacle"):
+        check_starts(world, pts[:1], 0.3)
+
+
+def test_auto_starts_keep_two_radii_apart_for_big_robots():
+    bw = builtin_world("large")
+    starts = auto_starts(bw.world, bw.start_anchor, 6, 0.7, spacing_m=1.2)
+    check_starts(bw.world, starts, 0.7)

@@ -262,3 +262,15 @@ def test_builtin_worlds_free_space_is_one_piece():
         labels, _count = ndimage.label(free)
         sizes = np.bincount(labels.ravel())[1:]
         assert sizes.max() / free.sum() > 0.9, name
+
+
+def test_repeated_closing_vertex_does_not_block_distant_segments():
+    tri = Polygon(np.array([[10.0, 2.0], [14.0, 2.0], [12.0, 6.0], [10.0, 2.0]]))
+    assert tri.vertices.shape == (3, 2)
+    world = PolygonWorld("tri", (0.0, 0.0, 20.0, 20.0), [tri])
+    assert world.segment_clear(np.array([[8.0, 1.0]]), np.array([[11.0, 8.0]]))[0]
+
+
+def test_degenerate_polygons_are_refused():
+    with pytest.raises(ValueError, match="enclosing an area"):
+        Polygon(np.array([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]))
