@@ -42,6 +42,8 @@ class RunConfig:
     def __post_init__(self) -> None:
         check_swarm(self.swarm)
         _positive("run.dt_s", self.dt_s)
+        if not 1e-4 <= self.dt_s <= 10.0:
+            raise ConfigError(f"run.dt_s: must be in [0.0001, 10] s, got {self.dt_s}")
         _positive("run.duration_s", self.duration_s, allow_zero=True)
         _positive("run.lockstep_timeout_s", self.lockstep_timeout_s)
         _positive("run.start_timeout_s", self.start_timeout_s)
@@ -76,8 +78,8 @@ class RobotsConfig:
     start_spacing_m: float = 1.2
 
     def __post_init__(self) -> None:
-        if not 1 <= self.count <= 1024:
-            raise ConfigError(f"robots.count: must be in [1, 1024], got {self.count}")
+        if not 1 <= self.count <= 256:
+            raise ConfigError(f"robots.count: must be in [1, 256], got {self.count}")
         _positive("robots.radius_m", self.radius_m)
         _positive("robots.u_max_mps", self.u_max_mps)
         _positive("robots.start_spacing_m", self.start_spacing_m)
@@ -98,7 +100,8 @@ class LidarConfig:
     def __post_init__(self) -> None:
         if not 8 <= self.beams <= 8192:
             raise ConfigError(f"lidar.beams: must be in [8, 8192], got {self.beams}")
-        _positive("lidar.max_range_m", self.max_range_m)
+        if not 1e-3 <= self.max_range_m <= 1e4:
+            raise ConfigError(f"lidar.max_range_m: must be in [0.001, 10000] m, got {self.max_range_m}")
         _positive("lidar.noise_std_m", self.noise_std_m, allow_zero=True)
 
 
@@ -117,7 +120,8 @@ class RadioConfig:
     """Which pairs can talk: ``range``, ``range+los`` or ``none`` (every pair linked)."""
 
     model: Literal["range", "range+los", "none"] = "range+los"
-    comm_range_m: float = 10.0
+    comm_range_m: float = 14.0
+    """Radio range [m]; the default matches ``edges.comm_max_m`` (alpha reaches 0 there)."""
     loss: float = 0.0
     """Default per-message loss probability on a link."""
     delay_s: float = 0.0
@@ -277,9 +281,13 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
     if tp is float:
         if not isinstance(value, int | float) or isinstance(value, bool):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
-        if value != value or value in (float("inf"), float("-inf")):
+        try:
+            x = float(value)
+        except OverflowError:
+            raise ConfigError(f"{where}: {value!r} is too large") from None
+        if x != x or x in (float("inf"), float("-inf")):
             raise ConfigError(f"{where}: must be finite, got {value!r}")
-        return float(value)
+        return x
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: expected a string, got {value!r}")

@@ -66,6 +66,12 @@ def parse_robot(key: str) -> RobotKey:
     return RobotKey(check_swarm(parts[1]), int(parts[3]), parts[4])
 
 
+def is_alive(key: str) -> bool:
+    """Whether ``key`` is under ``realm/<swarm>/alive/`` (well-formed or not)."""
+    parts = str(key).split("/")
+    return len(parts) >= 3 and parts[0] == "realm" and parts[2] == "alive"
+
+
 def parse_alive(key: str) -> int:
     """Robot id of a liveliness key; ValueError if it is not one."""
     parts = str(key).split("/")

@@ -35,7 +35,8 @@ class Coverage:
         ids = {int(labels[r, c]) for r, c in start_cells[ok]} - {0}
         reach = np.isin(labels, sorted(ids)) if ids else np.zeros_like(core)
         grow = int(np.ceil(radius_m / cell_m)) + 1
-        self.reachable: BoolArray = ndimage.binary_dilation(reach, iterations=grow) & free
+        # Grow only through free cells (4-connected), so the band never leaks through a wall.
+        self.reachable: BoolArray = ndimage.binary_dilation(reach, iterations=grow, mask=free) & free
         self.total = int(self.reachable.sum())
         # A padded flat "still to cover" mask lets a fixed stencil index it without bounds checks.
         span = int(np.ceil(max_range_m / cell_m)) + 1

@@ -57,12 +57,13 @@ def scan_all(
     body = _robot_bodies(positions, dirs, robot_radius_m)
     robot_hit = body < ranges
     ranges = np.minimum(ranges, body)
+    returned = ranges < spec.max_range_m
     if spec.noise_std_m > 0.0:
-        returned = ranges < spec.max_range_m
         noisy = ranges + rng.normal(0.0, spec.noise_std_m, size=ranges.shape)
-        # Noise never turns a return into "no return" nor a range into zero or less.
-        noisy = np.clip(noisy, 1e-3, np.nextafter(spec.max_range_m, 0.0))
-        ranges = np.where(returned, noisy, ranges)
+        ranges = np.where(returned, np.maximum(noisy, 1e-3), ranges)
+    # A return stays a return after float32 on the wire (and after noise): keep it a
+    # float32 step below max range.
+    ranges = np.where(returned, np.minimum(ranges, spec.max_range_m * (1.0 - 1e-6)), ranges)
     return Scans(ranges, robot_hit)
 
 

@@ -11,6 +11,7 @@ import logging
 import queue
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,6 +29,8 @@ log = logging.getLogger("realm.sim")
 
 CMD_FRESH_S = 0.5
 """Real time: a command older than this [s, wall] is treated as zero."""
+RESEND_S = 0.25
+"""Lockstep: resend a tick's scan to robots that have not answered after this long [s, wall]."""
 
 
 @dataclass
@@ -58,6 +61,7 @@ class SimRunner:
         self.rundir = rundir
         self.swarm = cfg.run.swarm
         self.alive: set[int] = set()
+        self.tokens: Counter[int] = Counter()
         self.cmds: dict[int, _Cmd] = {}
         self.stats = SimStats()
         self.summary = Summary(cfg.robots.count, cfg.run.dt_s)
@@ -73,22 +77,8 @@ class SimRunner:
 
     def handle(self, item: Inbound) -> None:
         """Apply one inbound sample (liveliness change or cmd_vel)."""
-        if "/alive/" in item.key:
-            try:
-                rid = keys.parse_alive(item.key)
-            except ValueError as exc:
-                # A malformed token was already counted when it appeared; its removal is not news.
-                if not item.deleted:
-                    self._reject(str(exc))
-                return
-            if rid >= self.cfg.robots.count:
-                self._reject(f"liveliness of unknown robot {rid}")
-            elif item.deleted:
-                if rid in self.alive:
-                    log.warning("robot %d is gone (liveliness token lost)", rid)
-                self.alive.discard(rid)
-            else:
-                self.alive.add(rid)
+        if keys.is_alive(item.key):
+            self._handle_token(item)
             return
         try:
             key = keys.parse_robot(item.key)
@@ -102,7 +92,30 @@ class SimRunner:
         if cmd.robot_id >= self.cfg.robots.count:
             self._reject(f"{item.key}: unknown robot {cmd.robot_id} (team has {self.cfg.robots.count})")
             return
+        old = self.cmds.get(cmd.robot_id)
+        if old is not None and old.tick > cmd.tick:
+            return  # a late answer to an older tick never replaces a newer command
         self.cmds[cmd.robot_id] = _Cmd(cmd.tick, (cmd.vx_mps, cmd.vy_mps), cmd.yaw_rate_rps, time.monotonic())
+
+    def _handle_token(self, item: Inbound) -> None:
+        try:
+            rid = keys.parse_alive(item.key)
+        except ValueError as exc:
+            # A malformed token was counted when it appeared; its removal is not news.
+            if not item.deleted:
+                self._reject(str(exc))
+            return
+        if rid >= self.cfg.robots.count:
+            if not item.deleted:
+                self._reject(f"liveliness of unknown robot {rid}")
+            return
+        # A robot may hold more than one token (e.g. a restarted process overlapping the old one).
+        self.tokens[rid] += -1 if item.deleted else 1
+        if self.tokens[rid] > 0:
+            self.alive.add(rid)
+        elif rid in self.alive:
+            log.warning("robot %d is gone (liveliness token lost)", rid)
+            self.alive.discard(rid)
 
     def _drain(self, timeout_s: float) -> None:
         try:
@@ -116,11 +129,14 @@ class SimRunner:
                 return
 
     # ---- output ------------------------------------------------------------------------
-    def publish(self, obs: Observation) -> None:
-        """Links, then each robot's odometry and scan, then truth and the clock."""
+    def publish(self, obs: Observation, robots: list[int] | None = None) -> None:
+        """Links, then each robot's odometry and scan, then truth and the clock.
+
+        ``robots`` limits the per-robot part (a lockstep resend to robots that did not answer).
+        """
         s, lidar = self.swarm, self.sim.lidar
         self.bus.put(keys.sim(s, "links"), Links(obs.tick, obs.t_s, self.cfg.radio.model, obs.links).to_bytes())
-        for i in range(obs.positions.shape[0]):
+        for i in range(obs.positions.shape[0]) if robots is None else robots:
             x, y = obs.positions[i]
             vx, vy = obs.velocities[i]
             odom = Odom(i, obs.tick, obs.t_s, float(x), float(y), float(obs.yaws[i]), float(vx), float(vy))
@@ -139,16 +155,16 @@ class SimRunner:
         self.bus.put(keys.sim(s, "clock"), clock.to_bytes())
 
     # ---- loop --------------------------------------------------------------------------
-    def wait_for_robots(self, stop: threading.Event) -> bool:
-        """Lockstep start: wait until every robot is alive; False on timeout or stop."""
+    def wait_for_robots(self, stop: threading.Event) -> None:
+        """Lockstep start: wait until every robot is alive; RuntimeError on timeout."""
         deadline = time.monotonic() + self.cfg.run.start_timeout_s
         want = set(range(self.cfg.robots.count))
-        while not want <= self.alive:
+        while not want <= self.alive and not stop.is_set():
             left = deadline - time.monotonic()
-            if left <= 0 or stop.is_set():
-                return False
+            if left <= 0:
+                missing = sorted(want - self.alive)
+                raise RuntimeError(f"robot(s) {missing} did not come alive within {self.cfg.run.start_timeout_s:.1f}s")
             self._drain(min(left, 0.1))
-        return True
 
     def commands(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
         """Velocities (N, 2) and yaw rates (N,) to apply for ``tick``; missing ones are zero."""
@@ -163,13 +179,24 @@ class SimRunner:
                 w[i] = cmd.yaw_rate
         return v, w
 
-    def gather_lockstep(self, tick: int, stop: threading.Event) -> None:
-        """Wait until every live robot has answered ``tick``, or the lockstep timeout (counted)."""
+    def gather_lockstep(self, obs: Observation, stop: threading.Event) -> None:
+        """Wait until every live robot has answered ``obs.tick``, or the lockstep timeout (counted).
+
+        Robots that have not answered get their scan and odometry again every
+        ``RESEND_S``, so a message lost in flight costs a delay, not the tick.
+        """
+        tick = obs.tick
         deadline = time.monotonic() + self.cfg.run.lockstep_timeout_s
+        resend = time.monotonic() + RESEND_S
         while not stop.is_set():
-            pending = [i for i in self.alive if i not in self.cmds or self.cmds[i].tick != tick]
+            if not self.alive:
+                raise RuntimeError(f"tick {tick}: every robot is gone; a lockstep run cannot go on")
+            pending = sorted(i for i in self.alive if i not in self.cmds or self.cmds[i].tick != tick)
             if not pending:
                 return
+            if time.monotonic() >= resend:
+                self.publish(obs, pending)
+                resend = time.monotonic() + RESEND_S
             left = deadline - time.monotonic()
             if left <= 0:
                 self.stats.missed_ticks += 1
@@ -178,15 +205,14 @@ class SimRunner:
                     tick, sorted(pending), self.cfg.run.lockstep_timeout_s,
                 )
                 return
-            self._drain(min(left, 0.1))
+            self._drain(min(left, 0.1, max(resend - time.monotonic(), 0.0)))
 
     def run(self, stop: threading.Event, max_ticks: int | None) -> str:
         """Run until done; returns the status ("completed", "interrupted" or "failed")."""
-        if self.cfg.run.lockstep and not self.wait_for_robots(stop):
-            missing = sorted(set(range(self.cfg.robots.count)) - self.alive)
-            raise RuntimeError(f"robot(s) {missing} did not come alive within {self.cfg.run.start_timeout_s:.1f}s")
+        if self.cfg.run.lockstep:
+            self.wait_for_robots(stop)
         dt = self.cfg.run.dt_s
-        start = time.monotonic()
+        start, start_tick = time.monotonic(), self.sim.tick
         progress_every = max((max_ticks or 0) // 10, 1)
         while max_ticks is None or self.sim.tick < max_ticks:
             if stop.is_set():
@@ -200,11 +226,14 @@ class SimRunner:
                 self.rundir.write_tick(tick_record(obs, self.sim.counters.collisions))
             self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
             if self.cfg.run.lockstep:
-                self.gather_lockstep(obs.tick, stop)
+                self.gather_lockstep(obs, stop)
             else:
-                deadline = start + (obs.tick + 1) * dt
+                deadline = start + (obs.tick + 1 - start_tick) * dt
                 if time.monotonic() > deadline:
+                    # Late: count it and re-anchor the schedule rather than burst to catch up.
                     self.stats.overruns += 1
+                    start, start_tick = time.monotonic(), obs.tick + 1
+                    deadline = start
                 while (left := deadline - time.monotonic()) > 0 and not stop.is_set():
                     self._drain(left)
             v, w = self.commands(obs.tick)
@@ -265,11 +294,17 @@ def main(
     except (ValueError, RuntimeError, OSError) as exc:
         error = str(exc)
         log.error("sim failed: %s", exc)
+    except Exception as exc:  # zenoh errors and anything unforeseen: report, never a bare traceback
+        error = f"{type(exc).__name__}: {exc}"
+        log.exception("sim failed")
     finally:
         if bus is not None:
             bus.close()
         if rundir is not None:
-            summary = runner.summary_dict(status, error) if runner is not None else {"status": status, "error": error}
+            if runner is not None:
+                summary = runner.summary_dict(status, error)
+            else:
+                summary = Summary(cfg.robots.count, cfg.run.dt_s).to_dict(status=status, error=error)
             rundir.write_summary(summary)
             rundir.close()
         if handler is not None:

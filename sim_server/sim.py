@@ -25,6 +25,9 @@ from sim_server.world_files import load_map_world, load_polygon_toml
 
 log = logging.getLogger("realm.sim")
 
+MAX_EVENTS = 1000
+"""Collision messages kept in memory (all are logged; the count is never capped)."""
+
 
 def load_world(cfg: Config, base: Path | None = None) -> BuiltinWorld:
     """The world the config names; relative file paths resolve against ``base``."""
@@ -145,7 +148,8 @@ class Simulator:
             what = "an obstacle" if res.blocked_obstacle[i] else "another robot"
             msg = f"tick {self.tick}: robot {i} at ({self.positions[i, 0]:.2f}, {self.positions[i, 1]:.2f}) hit {what}"
             log.warning(msg)
-            self.counters.events.append(msg)
+            if len(self.counters.events) < MAX_EVENTS:
+                self.counters.events.append(msg)
             self.counters.collisions += 1
         self._was_blocked = blocked
         self.velocities = (res.positions - self.positions) / cfg.run.dt_s

@@ -15,6 +15,7 @@ Unknown keys are errors. A map's unknown cells and everything outside its image 
 
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -59,10 +60,17 @@ def load_polygon_toml(path: str | Path) -> BuiltinWorld:
 
 def _numbers(path: Path, key: str, value: Any, count: int) -> list[float]:
     ok = isinstance(value, list) and len(value) == count
-    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v) for v in value)
+    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) and _finite(v) for v in value)
     if not ok:
         raise WorldFileError(f"{path}: {key} must be a list of {count} finite numbers, got {value!r}")
     return [float(v) for v in value]
+
+
+def _finite(v: float) -> bool:
+    try:
+        return math.isfinite(float(v)) and abs(float(v)) < 1e7
+    except OverflowError:
+        return False
 
 
 def _obstacle(path: Path, k: int, item: Any) -> Polygon:

@@ -229,3 +229,42 @@ def test_real_time_sim_serves_scans_and_follows_commands(tmp_path):
     (t0, x0), (t1, x1) = odoms[0], odoms[-1]
     steps = (x1 - x0) / 0.05
     assert t1 - t0 - 5 <= steps <= t1 - t0 + 1e-6
+
+
+def test_lockstep_run_fails_with_a_reason_when_every_robot_is_gone(tmp_path):
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    port = free_port()
+    out = tmp_path / "run"
+    sim = spawn(
+        ["-m", "realm_swarm.cli", "sim", "--lockstep", "--duration", "0", "--out", str(out),
+         "--set", f'run.swarm="{swarm}"', "--set", "robots.count=1", "--set", "robots.starts=[[2.0, 2.0]]",
+         *loopback_args(port, listen=True)],
+        tmp_path / "sim.log",
+    )
+    rec = tmp_path / "stub.jsonl"
+    stub = spawn(
+        ["-m", "tests.integration.agent_stub", "--swarm", swarm, "--id", "0", "--vx", "0.2", "--out", str(rec),
+         *loopback_args(port, listen=False)[2:]],
+        tmp_path / "stub.log",
+    )
+    with running(sim, stub):
+        wait_for(lambda: rec.exists() and rec.read_text().count('"scan"') >= 5, 60, "the stub to answer a few ticks")
+        stub.kill()  # SIGKILL: its liveliness token disappears
+        wait_for(lambda: sim.poll() is not None, 30, "the lockstep sim to notice the team is gone")
+    assert sim.returncode == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "every robot is gone" in summary["error"]
+    assert summary["ticks"] >= 5
+
+
+def test_lockstep_start_interrupted_is_reported_as_interrupted(tmp_path):
+    out = tmp_path / "run"
+    sim = spawn(
+        ["-m", "realm_swarm.cli", "sim", "--lockstep", "--out", str(out), "--set", "run.start_timeout_s=60",
+         *loopback_args(free_port(), listen=True)],
+        tmp_path / "sim.log",
+    )
+    with running(sim):
+        wait_for(lambda: "world two_room" in (tmp_path / "sim.log").read_text(), 30, "the sim to start")
+    assert sim.returncode == 130
+    assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"

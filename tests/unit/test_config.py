@@ -194,7 +194,7 @@ def test_to_toml_round_trips_any_strings_and_integers(map_path: str, endpoints: 
 
 @settings(max_examples=100, deadline=None)
 @given(
-    dt=st.floats(1e-9, 1e9),
+    dt=st.floats(1e-4, 10.0),
     loss=st.floats(0.0, 1.0),
     delay=st.floats(0.0, 60.0),
     anchor=st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=2, max_size=2),
@@ -311,8 +311,8 @@ def test_missing_required_link_endpoint_is_a_config_error(tmp_path: Path) -> Non
         ("[[radio.link]]\na = 0\nb = 1\n[[radio.link]]\na = 1\nb = 2\ndelay_s = -1.0\n", r"radio\.link\[1\]\.delay_s"),
         ("[[radio.link]]\na = 0\nb = 1\ndelay_s = 120.0\n", r"radio\.link\[0\]\.delay_s: must be in \[0, 60\]"),
         ("[radio]\ncomm_range_m = 0\n", r"radio\.comm_range_m: must be > 0"),
-        ("[robots]\ncount = 0\n", r"robots\.count: must be in \[1, 1024\], got 0"),
-        ("[robots]\ncount = 1025\n", r"robots\.count: must be in \[1, 1024\]"),
+        ("[robots]\ncount = 0\n", r"robots\.count: must be in \[1, 256\], got 0"),
+        ("[robots]\ncount = 257\n", r"robots\.count: must be in \[1, 256\]"),
         ("[robots]\ncount = 3\nstarts = [[0.0, 0.0], [1.0, 0.0]]\n", r"robots\.starts: expected 3 \[x, y\] pairs"),
         ("[robots]\ncount = 2\nstarts = [[0.0, 0.0], [1.0]]\n", r"robots\.starts: expected 2 \[x, y\] pairs"),
         ("[robots]\ncount = 1\nstarts = [[0.0, 0.0, 0.0]]\n", r"robots\.starts: expected 1 \[x, y\] pairs"),
@@ -339,7 +339,7 @@ def test_invalid_value_is_an_error_naming_the_key(tmp_path: Path, text: str, pat
         "[radio]\nloss = 0.0\n",
         "[lidar]\nbeams = 8\n",
         "[lidar]\nbeams = 8192\n",
-        "[robots]\ncount = 1024\n",
+        "[robots]\ncount = 256\n",
         "[zenoh]\nlease_ms = 100\n",
         '[world]\nbuiltin = "x"\nmap = "a.yaml"\n',
         '[run]\nswarm = "' + "a" * 64 + '"\n',
