@@ -66,7 +66,8 @@ def run(print_fn: Callable[[str], None] = print, reference: bool = True) -> dict
             sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
             ours = _median_ms(sim.sense, repeats=15)
             ref = _median_ms(partial(_reference_tick, sim), repeats=1) if reference else float("nan")
-            target = f"<= {TARGET_MS:.0f} ms" if count == 16 else ""
+            verdict = "met" if ours <= TARGET_MS else "MISSED"
+            target = f"<= {TARGET_MS:.0f} ms: {verdict}" if count == 16 else ""
             ratio = ref / ours if reference else float("nan")
             print_fn(f"{label:<44} {count:>6} {ours:10.2f} {ref:10.1f} {ratio:6.1f}x  {target}")
             results[f"{label}/{count}"] = ours

@@ -90,7 +90,7 @@ def cast_grid(index: GridIndex, origins: Points, dirs: Points, max_range: FloatA
     result = cap.copy()
     start = index.to_cells(origins)
     col, row = index.cell_of(start)
-    inside = index.blocked[row, col]
+    inside = touches_blocked(index, start)
     result[inside] = 0.0
     act = np.flatnonzero(~inside)
     d = dirs[act]
@@ -102,8 +102,13 @@ def cast_grid(index: GridIndex, origins: Points, dirs: Points, max_range: FloatA
     # Major axis picks the strip table: 0 +x, 1 -x, 2 +y, 3 -y.
     x_major = np.abs(d[:, 0]) >= np.abs(d[:, 1])
     table = np.where(x_major, np.where(d[:, 0] > 0, 0, 1), np.where(d[:, 1] > 0, 2, 3))
+    # A ray running exactly along a grid line touches the cells on both sides of it.
+    s0 = start[act]
+    on_vline = (d[:, 0] == 0.0) & (s0[:, 0] == np.floor(s0[:, 0]))
+    on_hline = (d[:, 1] == 0.0) & (s0[:, 1] == np.floor(s0[:, 1]))
     k = np.column_stack((
         col[act], row[act], np.where(d[:, 0] > 0, 1, -1), np.where(d[:, 1] > 0, 1, -1), table, x_major,
+        on_vline, on_hline,
     ))
     k = k.astype(np.intp)
     live = np.ones(act.size, dtype=bool)
@@ -192,7 +197,24 @@ def _walk_one_cell(blocked: BoolArray, f: FloatArray, k: IntArray) -> tuple[Bool
     nc = np.clip(c + np.where(go_x, step_c, 0), 0, w - 1)
     nr = np.clip(r + np.where(go_y, step_r, 0), 0, h - 1)
     hit = blocked[nr, nc] | (corner & (blocked[r, nc] | blocked[nr, c]))
+    hit |= (k[:, 6] == 1) & blocked[nr, np.maximum(nc - 1, 0)]
+    hit |= (k[:, 7] == 1) & blocked[np.maximum(nr - 1, 0), nc]
     return hit, np.minimum(tx, ty), nc, nr
+
+
+def touches_blocked(index: GridIndex, uv: FloatArray) -> BoolArray:
+    """(N,) True where a point (padded cell coordinates) lies in or on the edge of a blocked cell."""
+    h, w = index.blocked.shape
+    col = np.floor(uv[:, 0]).astype(np.intp)
+    row = np.floor(uv[:, 1]).astype(np.intp)
+    col_lo = np.where(uv[:, 0] == col, col - 1, col)
+    row_lo = np.where(uv[:, 1] == row, row - 1, row)
+    out = np.zeros(uv.shape[0], dtype=bool)
+    for cc in (col, col_lo):
+        for rr in (row, row_lo):
+            inside = (cc >= 0) & (cc < w) & (rr >= 0) & (rr < h)
+            out |= ~inside | index.blocked[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)]
+    return out
 
 
 def cast_grid_reference(index: GridIndex, origin: FloatArray, direction: FloatArray, max_range: float) -> float:
@@ -200,10 +222,11 @@ def cast_grid_reference(index: GridIndex, origin: FloatArray, direction: FloatAr
     res = index.resolution_m
     u0, v0 = (float(x) for x in index.to_cells(origin[None, :])[0])
     dx, dy = float(direction[0]), float(direction[1])
-    h, w = index.blocked.shape
     col, row = int(np.floor(u0)), int(np.floor(v0))
-    if not (0 <= col < w and 0 <= row < h) or index.blocked[row, col]:
+    if touches_blocked(index, np.array([[u0, v0]]))[0]:
         return 0.0
+    on_vline = dx == 0 and u0 == col
+    on_hline = dy == 0 and v0 == row
     cap = max_range / res
     t = 0.0
     sx = 1 if dx > 0 else -1
@@ -224,5 +247,7 @@ def cast_grid_reference(index: GridIndex, origin: FloatArray, direction: FloatAr
         else:
             row += sy
         if index.blocked[row, col]:
+            return t * res
+        if (on_vline and index.blocked[row, col - 1]) or (on_hline and index.blocked[row - 1, col]):
             return t * res
     return max_range

@@ -173,10 +173,11 @@ class GridWorld(World):
         delta = q - p
         length = np.hypot(delta[:, 0], delta[:, 1])
         safe = np.where(length > 0, length, 1.0)
-        dirs = delta / safe[:, None]
-        hit = cast_grid(self.index, p, dirs, length)
-        # Rays stop at the cap when nothing is hit; a hit is strictly before q because q is free.
-        clear: BoolArray = (hit >= length) & self.free_mask(p) & self.free_mask(q)
+        dirs = np.where(length[:, None] > 0, delta / safe[:, None], np.array([1.0, 0.0]))
+        # Cast a hair past q so an obstacle square touching q itself counts (closed squares).
+        cap = length + 1e-9
+        hit = cast_grid(self.index, p, dirs, cap)
+        clear: BoolArray = (hit >= cap) & self.free_mask(p) & self.free_mask(q)
         return clear
 
     def clearance(self, points: Points) -> FloatArray:

@@ -274,3 +274,43 @@ def test_repeated_closing_vertex_does_not_block_distant_segments():
 def test_degenerate_polygons_are_refused():
     with pytest.raises(ValueError, match="enclosing an area"):
         Polygon(np.array([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]))
+
+
+def lattice_grid() -> GridWorld:
+    occ = np.random.default_rng(2).random((30, 30)) < 0.15
+    return GridWorld("lattice", occ, 1.0, (0.0, 0.0))
+
+
+def test_grid_rays_along_grid_lines_and_through_lattice_points_are_closed_squares():
+    world = lattice_grid()
+    dirs = np.array([(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, 1), (1, -1), (-1, -1)], dtype=float)
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    pts = np.array([[x, y] for x in np.arange(1.0, 29.0, 0.5) for y in np.arange(1.0, 29.0, 0.5)])
+    got = world.cast(pts, np.broadcast_to(dirs, (pts.shape[0], 8, 2)), 8.0)
+    sample = np.random.default_rng(3).choice(pts.shape[0], 250, replace=False)
+    for i in sample:
+        for b in range(8):
+            expect = grid_reference_by_boxes(world, pts[i], dirs[b], 8.0)
+            assert got[i, b] == pytest.approx(expect, abs=1e-9), (pts[i], dirs[b])
+            assert cast_grid_reference(world.index, pts[i], dirs[b], 8.0) == pytest.approx(expect, abs=1e-9)
+
+
+def test_grid_segment_clear_does_not_depend_on_direction():
+    world = lattice_grid()
+    pts = np.array([[x, y] for x in np.arange(1.0, 29.0, 0.5) for y in np.arange(1.0, 29.0, 0.5)])
+    pts = pts[world.free_mask(pts)]
+    rng = np.random.default_rng(4)
+    i, j = rng.integers(0, len(pts), 20000), rng.integers(0, len(pts), 20000)
+    np.testing.assert_array_equal(world.segment_clear(pts[i], pts[j]), world.segment_clear(pts[j], pts[i]))
+
+
+def test_zero_length_segments_are_clear_in_free_space_without_warnings():
+    import warnings
+
+    world = lattice_grid()
+    grid = np.array([[x + 0.25, y + 0.25] for x in range(1, 29) for y in range(1, 29)])
+    p = grid[world.free_mask(grid)][:5]
+    assert len(p) == 5
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert world.segment_clear(p, p).all()
