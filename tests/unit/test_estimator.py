@@ -1,0 +1,123 @@
+"""The distributed lambda2/v2 estimator on an in-process synchronous bus."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from realm_swarm.connectivity import fiedler
+from realm_swarm.estimator import EstimatorVars, FiedlerEstimator
+
+
+def run_rounds(adj: np.ndarray, rounds: int, seed: int = 0, team=None, ests=None):
+    n = adj.shape[0]
+    ests = ests or [FiedlerEstimator(i, team or n, np.random.default_rng(seed * 1000 + i)) for i in range(n)]
+    for _ in range(rounds):
+        msgs = {e.robot_id: e.vars() for e in ests}
+        for e in ests:
+            i = e.robot_id
+            nbrs = {j: msgs[j] for j in range(n) if j != i and adj[i, j] > 0}
+            e.update({j: float(adj[i, j]) for j in nbrs}, nbrs)
+    return ests
+
+
+def path(n: int) -> np.ndarray:
+    a = np.zeros((n, n))
+    for i in range(n - 1):
+        a[i, i + 1] = a[i + 1, i] = 1.0
+    return a
+
+
+def cycle(n: int) -> np.ndarray:
+    a = path(n)
+    a[0, -1] = a[-1, 0] = 1.0
+    return a
+
+
+def random_weighted(n: int, rng: np.random.Generator) -> np.ndarray:
+    while True:
+        a = np.triu(rng.uniform(0.05, 1.0, (n, n)) * (rng.random((n, n)) < 0.45), 1)
+        a = a + a.T
+        if fiedler(a)[0] > 1e-3:
+            return a
+
+
+@pytest.mark.parametrize(
+    ("adj", "lam"),
+    [
+        (path(5), 2 - 2 * np.cos(np.pi / 5)),
+        (cycle(6), 2 - 2 * np.cos(2 * np.pi / 6)),
+        (np.ones((4, 4)) - np.eye(4), 4.0),
+    ],
+    ids=["path5", "cycle6", "K4"],
+)
+def test_estimator_converges_to_closed_form_lambda2(adj, lam):
+    ests = run_rounds(adj, 60 * adj.shape[0])
+    assert all(e.lambda2 == pytest.approx(lam, rel=1e-6) for e in ests)
+    if adj.shape[0] == 5:  # cycles and K4 have repeated lambda2: any v2 in the eigenspace is right
+        _, v2 = fiedler(adj)
+        x = np.array([e.v2 for e in ests])
+        assert np.linalg.norm(x) == pytest.approx(1.0, rel=1e-9)
+        assert abs(x @ v2) > 0.999
+
+
+@pytest.mark.parametrize("n", [4, 8, 16])
+def test_estimator_matches_centralized_fiedler_on_random_weighted_graphs(n):
+    rng = np.random.default_rng(n)
+    adj = random_weighted(n, rng)
+    lam, v2 = fiedler(adj)
+    ests = run_rounds(adj, 80 * n, seed=n)
+    est = np.array([e.lambda2 for e in ests])
+    x = np.array([e.v2 for e in ests])
+    assert np.max(np.abs(est - lam)) / lam < 0.01
+    assert abs(x @ v2) / np.linalg.norm(x) >= 0.99
+    assert all(e.trusted for e in ests)
+
+
+def test_estimator_is_not_trusted_at_cold_start():
+    ests = run_rounds(path(6), 6)  # one power step
+    assert not any(e.trusted for e in ests)
+
+
+def test_disconnected_team_is_never_trusted():
+    adj = path(6)
+    adj[2, 3] = adj[3, 2] = 0.0
+    ests = run_rounds(adj, 600)
+    assert not any(e.trusted for e in ests)
+    assert not any(e.complete for e in ests)
+
+
+def test_neighbours_of_another_epoch_are_ignored_and_restart_recovers():
+    adj = path(4)
+    ests = run_rounds(adj, 200)
+    lam = 2 - 2 * np.cos(np.pi / 4)
+    assert ests[0].lambda2 == pytest.approx(lam, rel=1e-6)
+    # Robot 3 leaves: the others restart for a team of 3 under epoch 1.
+    rest = [e for e in ests if e.robot_id != 3]
+    for e in rest:
+        e.restart(3, epoch=1)
+    stale = EstimatorVars(3, 0, rest[0].round, 123.0, {3: (1.0, 1.0, 1.0, 1.0, 1.0)})
+    for _ in range(150):
+        msgs = {e.robot_id: e.vars() for e in rest}
+        for e in rest:
+            i = e.robot_id
+            nbrs = {j: msgs[j] for j in (i - 1, i + 1) if j in msgs}
+            if i == 2:
+                nbrs[3] = EstimatorVars(3, 0, e.round, 123.0, stale.table)
+            e.update({j: 1.0 for j in nbrs}, nbrs)
+    assert all(e.lambda2 == pytest.approx(1.0, rel=1e-6) for e in rest)  # path of 3: lambda2 = 1
+    assert all(e.trusted for e in rest)
+
+
+def test_warm_start_tracks_a_slowly_changing_graph():
+    rng = np.random.default_rng(5)
+    adj = random_weighted(6, rng)
+    ests = run_rounds(adj, 400)
+    errors = []
+    for _ in range(30):
+        adj = np.clip(adj * (1 + 0.01 * rng.standard_normal(adj.shape)), 0, 1)
+        adj = np.triu(adj, 1) + np.triu(adj, 1).T
+        run_rounds(adj, 12, ests=ests)  # two power steps per "control tick"
+        lam = fiedler(adj)[0]
+        errors.append(max(abs(e.lambda2 - lam) / lam for e in ests))
+    assert np.percentile(errors, 95) < 0.10  # the issue's in-motion target
