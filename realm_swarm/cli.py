@@ -20,6 +20,10 @@ def _bench(args: argparse.Namespace) -> int:
         from realm_swarm import bench
 
         bench.run()
+        from realm_swarm import bench_estimator
+
+        print()
+        bench_estimator.run()
     if args.only in (None, "sim"):
         from sim_server import bench as sim_bench
 

@@ -1,29 +1,29 @@
 """Distributed estimate of lambda2 and v2 of the weighted Laplacian, one robot's share.
 
-Power iteration with consensus, using one-hop messages only. Rounds are numbered; every
-``n`` rounds (team size n) form one power step:
+Power iteration with consensus, using one-hop messages only. Every round each robot
+takes one power step on P = I - eps L from its neighbours' last x_j:
+x_i <- x_i - eps sum_j A_ij (x_i - x_j). Rounds come in periods of n (team size n):
 
-- round 0 of a step (power): y_i = x_i - eps sum_j A_ij (x_i - x_j) from the neighbours'
-  x_j; robot i enters its terms (y_i, y_i^2, x_i^2, x_i (L x)_i, weighted degree) in its
-  consensus table;
-- rounds 1 .. n-1 (consensus by flooding): each robot merges its neighbours' tables; after
-  n - 1 rounds every robot of a connected team holds every robot's terms, so the team
-  sums are exact and identical on every robot;
-- at the end: x_i = y_i - mean y (deflation), rescaled by a power of two common to all;
-  v2_i = (y_i - mean y) / sqrt(n var y), the unit-norm estimate for the controller;
-  lambda2 = sum(x L x) / sum(x^2), the Rayleigh quotient; the next eps = 0.5 / max degree
-  keeps I - eps L positive semi-definite.
+- at the start of a period a robot snapshots its terms (x_i, x_i^2, x_i (L x)_i, weighted
+  degree) into a table; over the next n - 1 rounds the robots flood their tables (merge
+  the neighbours'), so at the end every robot of a connected team holds every robot's
+  snapshot and the team sums are exact and identical everywhere;
+- at the end of the period: lambda2 = x^T L x / |x - mean x|^2 of the snapshot (the
+  Rayleigh quotient; L 1 = 0), v2_i = (x_i - mean) / |x - mean| is the unit-norm
+  estimate for the controller (one period old), the current x is deflated by the same
+  mean (P keeps the mean, so this removes drift exactly) and rescaled by a power of two
+  common to all robots; eps = 0.5 / (max weighted degree) keeps P positive semi-definite.
 
 Why flooding rather than Metropolis averaging: averaging is inexact after a bounded
 number of rounds on sparse graphs (a path of 8 mixes in ~n^2 rounds), and per-robot
 errors in the deflation and the norm bend the vector the iteration converges on. With
-exact sums the distributed iteration is the centralized one, step for step.
+exact sums and common scaling the iterate is the centralized one, step for step.
 
 x is kept across control ticks (warm start). The estimate is ``trusted`` only after
-``min_steps`` power steps since the last restart, with every robot's terms received in
-the last step, and once lambda2 has settled; until then the controller must hold the
-robot still. A change of team (liveliness) restarts the estimator under a new ``epoch``;
-robots only combine values of the same epoch and round.
+``min_periods`` complete periods since the last restart and once lambda2 has settled;
+until then the controller must hold the robot still. A change of team (liveliness)
+restarts the estimator under a new ``epoch``; robots only combine values of the same
+epoch and round.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-Terms = tuple[float, float, float, float, float]
-"""One robot's consensus terms: y, y^2, x^2, x (L x), weighted degree."""
+Terms = tuple[float, float, float, float]
+"""One robot's snapshot terms: x, x^2, x (L x), weighted degree."""
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ class EstimatorVars:
     x: float
     """Iterate component (used in the power round)."""
     table: dict[int, Terms]
-    """Consensus terms of every robot heard of so far in this power step."""
+    """Snapshot terms of every robot heard of so far in this period."""
 
 
 @dataclass(frozen=True)
@@ -57,10 +57,10 @@ class EstimatorParams:
     """Tuning of the estimator."""
 
     eps_scale: float = 0.5
-    min_steps: int = 6
-    """Power steps after a restart before the estimate may be trusted."""
+    min_periods: int = 3
+    """Complete periods after a restart before the estimate may be trusted."""
     settle_rel: float = 0.01
-    """Trusted once lambda2 moved less than this (relative) over the last ``settle_window`` steps."""
+    """Trusted once lambda2 moved less than this (relative) over the last ``settle_window`` periods."""
     settle_window: int = 3
 
 
@@ -78,9 +78,9 @@ class FiedlerEstimator:
     lambda2: float = 0.0
     """Latest lambda2 estimate (>= 0)."""
     complete: bool = False
-    """The last power step had every robot's terms."""
-    _y: float = 0.0
+    """The last period had every robot's terms."""
     _v2: float = 0.0
+    _snap_x: float = 0.0
     _eps: float = 0.0
     _table: dict[int, Terms] = field(default_factory=dict)
     _history: deque[float] = field(default_factory=deque)
@@ -91,7 +91,7 @@ class FiedlerEstimator:
 
     @property
     def period(self) -> int:
-        """Rounds per power step (n - 1 flooding rounds cover any connected team of n)."""
+        """Rounds per period (n - 1 flooding rounds cover any connected team of n)."""
         return max(self.team_size, 2)
 
     def restart(self, team_size: int, epoch: int) -> None:
@@ -103,7 +103,7 @@ class FiedlerEstimator:
         self.round = 0
         # A random start has a component along v2 with probability 1.
         self.x = float(self.rng.normal())
-        self._y = self.x
+        self._snap_x = self.x
         self._v2 = 0.0
         self._eps = self.params.eps_scale / max(team_size - 1, 1)
         self._table = {}
@@ -126,39 +126,36 @@ class FiedlerEstimator:
             v for j, v in neighbours.items() if j != self.robot_id and v.epoch == self.epoch and v.round == self.round
         ]
         phase = self.round % self.period
+        lx = sum(float(weights.get(v.robot_id, 0.0)) * (self.x - v.x) for v in peers)
         if phase == 0:
-            self._power(weights, peers)
+            degree = sum(float(weights.get(v.robot_id, 0.0)) for v in peers)
+            self._snap_x = self.x
+            self._table = {self.robot_id: (self.x, self.x * self.x, self.x * lx, degree)}
         else:
             for v in peers:
                 for rid, terms in v.table.items():
                     self._table.setdefault(rid, terms)
+        self.x -= self._eps * lx
         if phase == self.period - 1:
-            self._finish_step()
+            self._finish_period()
         self.round += 1
 
-    def _power(self, weights: dict[int, float], peers: list[EstimatorVars]) -> None:
-        lx = sum(float(weights.get(v.robot_id, 0.0)) * (self.x - v.x) for v in peers)
-        degree = sum(float(weights.get(v.robot_id, 0.0)) for v in peers)
-        self._y = self.x - self._eps * lx
-        self._table = {self.robot_id: (self._y, self._y * self._y, self.x * self.x, self.x * lx, degree)}
-
-    def _finish_step(self) -> None:
+    def _finish_period(self) -> None:
         n = self.team_size
         self.complete = len(self._table) == n
         terms = np.array(list(self._table.values()))
         k = terms.shape[0]
-        sum_y, sum_y2, sum_x2, sum_xlx = (float(s) for s in terms[:, :4].sum(axis=0))
-        mean_y = sum_y / k
-        var = sum_y2 / k - mean_y * mean_y
+        sum_x, sum_x2, sum_xlx = (float(s) for s in terms[:, :3].sum(axis=0))
+        mean = sum_x / k
+        norm2 = sum_x2 - k * mean * mean
         self._steps += 1
-        if n >= 2 and var > 0.0 and sum_x2 > 0.0:
-            self.lambda2 = max(sum_xlx / sum_x2, 0.0)
-            self._v2 = (self._y - mean_y) / math.sqrt(k * var)
-            deflated = np.array(terms[:, 0]) - mean_y
+        if n >= 2 and norm2 > 0.0:
+            self.lambda2 = max(sum_xlx / norm2, 0.0)
+            self._v2 = (self._snap_x - mean) / math.sqrt(norm2)
             # Same table on every robot -> same shift on every robot.
-            shift = math.floor(math.log2(float(np.max(np.abs(deflated))) or 1.0))
-            self.x = math.ldexp(self._y - mean_y, -shift)
-            self._eps = self.params.eps_scale / max(float(terms[:, 4].max()), 1e-9)
+            shift = math.floor(math.log2(float(np.max(np.abs(terms[:, 0] - mean)))))
+            self.x = math.ldexp(self.x - mean, -shift)
+            self._eps = self.params.eps_scale / max(float(terms[:, 3].max()), 1e-9)
         self._history.append(self.lambda2)
         while len(self._history) > self.params.settle_window:
             self._history.popleft()
@@ -170,8 +167,8 @@ class FiedlerEstimator:
 
     @property
     def trusted(self) -> bool:
-        """Enough complete power steps since the last restart and lambda2 has settled."""
-        if self.team_size < 2 or not self.complete or self._steps < self.params.min_steps:
+        """Enough complete periods since the last restart and lambda2 has settled."""
+        if self.team_size < 2 or not self.complete or self._steps < self.params.min_periods:
             return False
         if len(self._history) < self.params.settle_window:
             return False
