@@ -1,0 +1,126 @@
+"""State, estimator-round, goal and telemetry messages: round trips and hostile input."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from realm_swarm.estimator import EstimatorVars
+from realm_swarm.robot_messages import Est, Goal, State, Telemetry
+from realm_swarm.visibility import VisibleRegion
+from realm_swarm.wire import DecodeError
+
+
+def region_bytes() -> bytes:
+    angles = np.linspace(-np.pi, np.pi, 90, endpoint=False)
+    return VisibleRegion.from_scan(np.full(90, 4.0), angles, 10.0, 150.0).to_bytes()
+
+
+def state(**kw) -> State:
+    base = dict(robot_id=2, tick=7, t_s=0.7, x_m=1.0, y_m=-2.0, yaw_rad=0.1, region=region_bytes(), gamma=0.9,
+                role="leader", goal_dist_m=3.5, lambda2_est=0.8, trusted=True)
+    base.update(kw)
+    return State(**base)
+
+
+def test_state_round_trips_and_its_region_decodes():
+    s = state()
+    back = State.from_bytes(s.to_bytes())
+    assert back == s
+    assert back.visible_region().is_visible(np.array([1.0, 0.0]))
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [({"role": "boss"}, "state.role"), ({"gamma": 1.5}, "state.gamma"), ({"region": b"junk"}, "state.region"),
+     ({"x_m": math.nan}, "state.x_m")],
+)
+def test_state_rejects_bad_fields(change, needle):
+    with pytest.raises(DecodeError, match=needle):
+        State.from_bytes(state(**change).to_bytes())
+
+
+def test_est_round_trips():
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 1.5), 0: (0.5, 0.25, -0.2, 2.0)})
+    back = Est.from_bytes(Est(v).to_bytes()).vars
+    assert back == v
+
+
+def test_est_rejects_malformed_tables():
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 1.5)})
+    raw = msgpack.unpackb(Est(v).to_bytes())
+    raw["table"] = [[3, 1.0, -1.0, 0.0, 1.0]]  # negative x^2
+    with pytest.raises(DecodeError, match=r"table\[0\]\.x2"):
+        Est.from_bytes(msgpack.packb(raw))
+    raw["table"] = [[3, 1.0]]
+    with pytest.raises(DecodeError, match="expected"):
+        Est.from_bytes(msgpack.packb(raw))
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b'{"x": 3, "y": -1.5}', b'  {"x": 3.0, "y": -1.5, "hold_s": 0}', Goal(3.0, -1.5).to_bytes()],
+)
+def test_goal_parses_json_text_and_msgpack(payload):
+    goal = Goal.parse(payload)
+    assert (goal.x_m, goal.y_m, goal.hold_s) == (3.0, -1.5, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("payload", "needle"),
+    [(b'{"x": 3}', "goal.y"), (b'{"x": "3", "y": 1}', "goal.x"), (b'{"x": NaN, "y": 1}', "goal.x"),
+     (b'{"x": 1, "y": 1, "speed": 2}', "unknown field"), (b'{"x": 1, "y": 1, "hold_s": -1}', "hold_s"),
+     (b"{not json", "not valid JSON"), (b"[1, 2]", "goal"), (b"x" * 5000, "4096")],
+)
+def test_bad_goals_are_rejected_with_a_reason(payload, needle):
+    with pytest.raises(DecodeError, match=needle):
+        Goal.parse(payload)
+
+
+def test_telemetry_round_trips():
+    t = Telemetry(1, 5, 0.5, 0.7, -0.3, True, {0: 0.5, 2: 0.25}, {0: 1.0, 2: 0.5}, 0.2, 0.8, 1.5, "follower", 3, 900)
+    assert Telemetry.from_bytes(t.to_bytes()) == t
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats() | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300) | json_values.map(lambda v: msgpack.packb(v, use_bin_type=True)))
+def test_fuzz_every_robot_decoder_raises_only_decode_error(payload):
+    for decode in (State.from_bytes, Est.from_bytes, Telemetry.from_bytes, Goal.parse):
+        try:
+            decode(payload)
+        except DecodeError:
+            pass
+
+
+FIELDS = {
+    "state": list(State.__dataclass_fields__),
+    "est": ["robot_id", "epoch", "round", "x", "table"],
+    "telemetry": list(Telemetry.__dataclass_fields__),
+}
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(sorted(FIELDS)), st.data())
+def test_fuzz_right_header_random_fields_raise_only_decode_error(kind, data):
+    body = {"v": 1, "kind": kind}
+    for name in FIELDS[kind]:
+        if data.draw(st.booleans()):
+            body[name] = data.draw(json_values | st.binary(max_size=20))
+    payload = msgpack.packb(body, use_bin_type=True)
+    decode = {"state": State.from_bytes, "est": Est.from_bytes, "telemetry": Telemetry.from_bytes}[kind]
+    try:
+        decode(payload)
+    except DecodeError:
+        pass
