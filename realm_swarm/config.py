@@ -172,6 +172,36 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class AgentConfig:
+    """The robot process: region, controller and estimator settings."""
+
+    flip_radius_m: float = 150.0
+    """Absolute flip radius r of the visible region [m]; must exceed lidar.max_range_m."""
+    stale_s: float = 1.0
+    """A neighbour state older than this [s, sim time] is not used."""
+    k_c: float = 1.0
+    """Gain on the connectivity velocity."""
+    k_n: float = 0.3
+    """Navigation gain of a follower."""
+    k_n_leader: float = 1.0
+    """Navigation gain of the leader (the robot nearest its goal)."""
+    nav_speed_mps: float = 0.5
+    """Bound on the navigation velocity before gains [m/s]."""
+    lambda2_min: float = 0.05
+    goal_tolerance_m: float = 0.3
+    est_rounds: int = 0
+    """Estimator rounds per control tick; 0 = 2 x team size."""
+
+    def __post_init__(self) -> None:
+        for name in ("flip_radius_m", "stale_s", "k_n", "k_n_leader", "nav_speed_mps", "goal_tolerance_m"):
+            _positive(f"agent.{name}", getattr(self, name))
+        _positive("agent.k_c", self.k_c, allow_zero=True)
+        _positive("agent.lambda2_min", self.lambda2_min, allow_zero=True)
+        if not 0 <= self.est_rounds <= 10_000:
+            raise ConfigError(f"agent.est_rounds: must be in [0, 10000], got {self.est_rounds}")
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole scenario."""
 
@@ -183,6 +213,14 @@ class Config:
     coverage: CoverageConfig = field(default_factory=CoverageConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     edges: EdgeParams = field(default_factory=EdgeParams)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+
+    def __post_init__(self) -> None:
+        if self.agent.flip_radius_m <= self.lidar.max_range_m:
+            raise ConfigError(
+                f"agent.flip_radius_m ({self.agent.flip_radius_m}) must exceed "
+                f"lidar.max_range_m ({self.lidar.max_range_m})"
+            )
 
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> None:

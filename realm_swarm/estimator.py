@@ -80,6 +80,7 @@ class FiedlerEstimator:
     complete: bool = False
     """The last period had every robot's terms."""
     _v2: float = 0.0
+    _v2_all: dict[int, float] = field(default_factory=dict)
     _snap_x: float = 0.0
     _eps: float = 0.0
     _table: dict[int, Terms] = field(default_factory=dict)
@@ -105,6 +106,7 @@ class FiedlerEstimator:
         self.x = float(self.rng.normal())
         self._snap_x = self.x
         self._v2 = 0.0
+        self._v2_all = {}
         self._eps = self.params.eps_scale / max(team_size - 1, 1)
         self._table = {}
         self.lambda2 = 0.0
@@ -152,6 +154,7 @@ class FiedlerEstimator:
         if n >= 2 and norm2 > 0.0:
             self.lambda2 = max(sum_xlx / norm2, 0.0)
             self._v2 = (self._snap_x - mean) / math.sqrt(norm2)
+            self._v2_all = {rid: (t[0] - mean) / math.sqrt(norm2) for rid, t in self._table.items()}
             # Same table on every robot -> same shift on every robot.
             shift = math.floor(math.log2(float(np.max(np.abs(terms[:, 0] - mean)))))
             self.x = math.ldexp(self.x - mean, -shift)
@@ -164,6 +167,10 @@ class FiedlerEstimator:
     def v2(self) -> float:
         """This robot's component of the unit-norm v2 estimate."""
         return self._v2
+
+    def v2_of(self, robot_id: int) -> float | None:
+        """Robot ``robot_id``'s component of the same unit-norm v2 estimate (None if unheard)."""
+        return self._v2_all.get(robot_id)
 
     @property
     def trusted(self) -> bool:

@@ -54,6 +54,21 @@ class RadioFilter(Generic[T]):
         """Whether ``peer`` is currently linked to this robot."""
         return self._links is not None and peer in self._links
 
+    def admit(self, peer: int) -> bool:
+        """Immediate verdict on one message from ``peer`` (linked and not lost); delays ignored."""
+        if self._links is None:
+            self.stats.no_links_yet += 1
+            return False
+        params = self._links.get(peer)
+        if params is None:
+            self.stats.unlinked += 1
+            return False
+        if params[0] > 0.0 and self.rng.random() < params[0]:
+            self.stats.lost += 1
+            return False
+        self.stats.admitted += 1
+        return True
+
     def offer(self, peer: int, item: T, now_s: float) -> None:
         """Queue ``item`` from ``peer`` received at ``now_s``, unless unlinked or lost."""
         if self._links is None:

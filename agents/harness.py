@@ -1,0 +1,116 @@
+"""The simulator and a team of ``AgentNode``s in one process, messages passed as bytes.
+
+No Zenoh: this is the in-memory bus for tests and benchmarks of the node logic. Every
+message still goes through ``to_bytes`` / ``from_bytes`` and the radio filter, so what
+a node sees is what it would see over the network in lockstep.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents.node import AgentNode
+from realm_swarm.config import Config
+from realm_swarm.connectivity import fiedler
+from realm_swarm.messages import CmdVel, Links, Odom, Scan
+from realm_swarm.robot_messages import Est, Goal, State, Telemetry
+from sim_server.builtin_worlds import BuiltinWorld
+from sim_server.sim import Observation, Simulator
+
+
+@dataclass
+class TickLog:
+    """What one tick looked like."""
+
+    obs: Observation
+    telemetry: list[Telemetry]
+    weighted_lambda2: float
+    """lambda2 of the A_ij the agents report (symmetrised), the estimator's reference."""
+    commands: np.ndarray = field(repr=False)
+
+
+class InProcessTeam:
+    """Run ``cfg.robots.count`` nodes against a ``Simulator`` in lockstep."""
+
+    def __init__(self, cfg: Config, world: BuiltinWorld, seed: int = 0) -> None:
+        self.cfg = cfg
+        self.sim = Simulator(cfg, world, np.random.default_rng(seed))
+        self.nodes = [AgentNode(cfg, i, np.random.default_rng(seed * 7919 + i)) for i in range(cfg.robots.count)]
+        for node in self.nodes:
+            node.set_world_box(self.sim.world.bounds)
+        self.log: list[TickLog] = []
+        self.dead: set[int] = set()
+
+    def kill(self, robot: int) -> None:
+        """Robot ``robot``'s process dies: it stops sending and commanding; the others see its token go."""
+        self.dead.add(robot)
+        for node in self.live_nodes():
+            node.on_alive(robot, False)
+
+    def live_nodes(self) -> list[AgentNode]:
+        """Nodes whose process is running."""
+        return [n for n in self.nodes if n.robot_id not in self.dead]
+
+    def goal(self, robot: int, x: float, y: float, hold_s: float = 0.0) -> str | None:
+        """Send a goal as JSON text, as any Zenoh client would."""
+        return self.nodes[robot].on_goal(Goal.parse(Goal(x, y, hold_s).to_json()))
+
+    def step(self) -> TickLog:
+        """One lockstep tick."""
+        obs = self.sim.sense()
+        links = Links(obs.tick, obs.t_s, self.cfg.radio.model, obs.links).to_bytes()
+        lidar = self.sim.lidar
+        live = self.live_nodes()
+        for node in live:
+            i = node.robot_id
+            node.on_links(Links.from_bytes(links))
+            x, y = obs.positions[i]
+            node.on_odom(Odom.from_bytes(Odom(i, obs.tick, obs.t_s, float(x), float(y), float(obs.yaws[i])).to_bytes()))
+            scan = Scan(i, obs.tick, obs.t_s, float(lidar.angles[0]), 2 * np.pi / lidar.beams, lidar.max_range_m,
+                        obs.scans.ranges_m[i], obs.scans.robot_hit[i])
+            node.on_scan(Scan.from_bytes(scan.to_bytes()))
+        wire = {}
+        for n in live:
+            s = n.state_msg()
+            if s is not None:
+                wire[n.robot_id] = s.to_bytes()
+        for node in live:
+            for j, payload in wire.items():
+                if j != node.robot_id and node.admits(j):
+                    node.on_state(State.from_bytes(payload))
+            node.prepare_edges()
+        for _ in range(live[0].est_rounds if live else 0):
+            outs = {n.robot_id: n.est_msg().to_bytes() for n in live}
+            for node in live:
+                for j, payload in outs.items():
+                    if j != node.robot_id and node.admits(j):
+                        node.on_est(Est.from_bytes(payload))
+                node.est_round()
+        tels = []
+        v = np.zeros((len(self.nodes), 2))
+        for node in live:
+            cmd, tel = node.command()
+            cmd = CmdVel.from_bytes(cmd.to_bytes())
+            v[cmd.robot_id] = (cmd.vx_mps, cmd.vy_mps)
+            tels.append(Telemetry.from_bytes(tel.to_bytes()))
+        self.sim.advance(v, np.zeros(len(self.nodes)))
+        entry = TickLog(obs, tels, weighted_lambda2(tels, [n.robot_id for n in live]), v)
+        self.log.append(entry)
+        return entry
+
+
+def weighted_lambda2(telemetry: list[Telemetry], robots: list[int]) -> float:
+    """lambda2 of the agents' reported A_ij among ``robots``, symmetrised as (A_ij + A_ji) / 2."""
+    n = len(robots)
+    index = {r: k for k, r in enumerate(robots)}
+    a = np.zeros((n, n))
+    for t in telemetry:
+        for j, w in t.row.items():
+            if t.robot_id in index and j in index:
+                a[index[t.robot_id], index[j]] += 0.5 * w
+                a[index[j], index[t.robot_id]] += 0.5 * w
+    if n < 2:
+        return 0.0
+    return fiedler(a)[0]

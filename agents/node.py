@@ -1,0 +1,273 @@
+"""One robot's logic, with no middleware: handlers for each input and explicit outputs.
+
+A tick, as the runner drives it:
+``on_links`` / ``on_odom`` / ``on_scan`` (own sensing) -> ``state_msg()`` to the
+neighbours -> ``on_state`` for theirs -> ``prepare_edges(now)`` (A_ij row) ->
+``estimator_rounds`` x (``est_msg()`` out, ``on_est`` in, ``est_round()``) ->
+``command(now)`` -> cmd_vel and telemetry. Messages from peers the radio says are
+unlinked are dropped before any of this sees them.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from realm_swarm.arraytypes import FloatArray, Vector
+from realm_swarm.config import Config
+from realm_swarm.connectivity import combine_command, connectivity_velocity, lambda2_gradient
+from realm_swarm.edges import EdgeRow, Neighbour, edge_row
+from realm_swarm.estimator import EstimatorVars, FiedlerEstimator
+from realm_swarm.frames import rot2
+from realm_swarm.messages import CmdVel, Links, Odom, Scan
+from realm_swarm.radio import RadioFilter
+from realm_swarm.robot_messages import Est, Goal, Role, State, Telemetry
+from realm_swarm.visibility import VisibleRegion
+
+log = logging.getLogger("realm.agent")
+
+
+@dataclass
+class _Peer:
+    state: State
+    region: VisibleRegion
+    received_tick: int
+
+
+@dataclass
+class _GoalSlot:
+    goal: Goal
+    reached_at_s: float | None = None
+
+
+class AgentNode:
+    """Robot ``robot_id`` of a team configured by ``cfg``."""
+
+    def __init__(self, cfg: Config, robot_id: int, rng: np.random.Generator) -> None:
+        if not 0 <= robot_id < cfg.robots.count:
+            raise ValueError(f"robot id {robot_id}: the team has robots 0..{cfg.robots.count - 1}")
+        self.cfg = cfg
+        self.robot_id = robot_id
+        self.alive: set[int] = set(range(cfg.robots.count))
+        self.estimator = FiedlerEstimator(robot_id, cfg.robots.count, rng, epoch=_epoch(self.alive))
+        self.radio: RadioFilter[object] = RadioFilter(robot_id, rng)
+        self.position: Vector | None = None
+        self.yaw = 0.0
+        self.tick = -1
+        self.t_s = 0.0
+        self.region: VisibleRegion | None = None
+        self.nearest_obstacle: Vector | None = None
+        self.peers: dict[int, _Peer] = {}
+        self.est_inbox: dict[int, EstimatorVars] = {}
+        self.goals: list[_GoalSlot] = []
+        self.row: EdgeRow | None = None
+        self.row_ids: list[int] = []
+        self.invalid_messages = 0
+        self.last_uc = np.zeros(2)
+        self.last_un = np.zeros(2)
+        self.step_ms = 0.0
+        self.role: Role = "follower"
+
+    # ---- inputs -------------------------------------------------------------------------
+    def on_links(self, links: Links) -> None:
+        """The sim's radio table (ignored when the radio filter is off)."""
+        self.radio.update(links)
+
+    def admits(self, peer: int) -> bool:
+        """Whether a message from ``peer`` gets past the radio (always, with the filter off)."""
+        return not self.cfg.radio.filter or self.radio.admit(peer)
+
+    def on_odom(self, odom: Odom) -> None:
+        """Own pose for tick ``odom.tick``."""
+        self.position = np.array([odom.x_m, odom.y_m])
+        self.yaw = odom.yaw_rad
+        self.tick = max(self.tick, odom.tick)
+        self.t_s = odom.t_s
+
+    def on_scan(self, scan: Scan) -> None:
+        """Own scan: build the visible region, dropping returns that hit other robots."""
+        keep = ~scan.robot_hit
+        self.region = VisibleRegion.from_scan(
+            scan.ranges_m, scan.angles_rad, scan.max_range_m, self.cfg.agent.flip_radius_m, drop=scan.robot_hit
+        )
+        real = keep & (scan.ranges_m < scan.max_range_m)
+        if real.any() and self.position is not None:
+            k = int(np.argmin(np.where(real, scan.ranges_m, np.inf)))
+            a = scan.angles_rad[k] + self.yaw
+            self.nearest_obstacle = self.position + scan.ranges_m[k] * np.array([np.cos(a), np.sin(a)])
+        else:
+            self.nearest_obstacle = None
+
+    def on_state(self, state: State) -> None:
+        """A neighbour's state (already decoded and admitted by the radio)."""
+        if state.robot_id == self.robot_id or state.robot_id not in self.alive:
+            return
+        old = self.peers.get(state.robot_id)
+        if old is not None and old.state.tick > state.tick:
+            return
+        self.peers[state.robot_id] = _Peer(state, state.visible_region(), state.tick)
+
+    def on_est(self, est: Est) -> None:
+        """A neighbour's estimator round."""
+        v = est.vars
+        if v.robot_id != self.robot_id and v.robot_id in self.alive:
+            self.est_inbox[v.robot_id] = v
+
+    def on_goal(self, goal: Goal) -> str | None:
+        """Queue ``goal``; returns a rejection reason, or None when accepted."""
+        x0, y0, x1, y1 = self._world_box()
+        if not (x0 <= goal.x_m <= x1 and y0 <= goal.y_m <= y1):
+            return f"goal ({goal.x_m:.2f}, {goal.y_m:.2f}) is outside the world [{x0}, {x1}] x [{y0}, {y1}]"
+        self.goals.append(_GoalSlot(goal))
+        return None
+
+    def set_world_box(self, box: tuple[float, float, float, float]) -> None:
+        """Bounds [m] a goal must fall in (from the scenario)."""
+        self._box = box
+
+    def _world_box(self) -> tuple[float, float, float, float]:
+        return getattr(self, "_box", (-1e6, -1e6, 1e6, 1e6))
+
+    def on_alive(self, robot_id: int, alive: bool) -> None:
+        """Liveliness: a robot appeared or is gone; the estimator restarts for the new team."""
+        before = set(self.alive)
+        (self.alive.add if alive else self.alive.discard)(robot_id)
+        if self.alive != before:
+            if not alive:
+                self.peers.pop(robot_id, None)
+                self.est_inbox.pop(robot_id, None)
+                log.warning("robot %d: robot %d is gone; team is now %s", self.robot_id, robot_id, sorted(self.alive))
+            self.estimator.restart(len(self.alive), _epoch(self.alive))
+
+    # ---- outputs ------------------------------------------------------------------------
+    @property
+    def goal(self) -> Goal | None:
+        """The current goal, if any."""
+        return self.goals[0].goal if self.goals else None
+
+    def goal_distance(self) -> float:
+        """Distance to the current goal [m], -1 without one."""
+        if self.goal is None or self.position is None:
+            return -1.0
+        return float(np.hypot(self.goal.x_m - self.position[0], self.goal.y_m - self.position[1]))
+
+    def state_msg(self) -> State | None:
+        """This tick's state for the neighbours (None before the first scan and odometry)."""
+        if self.region is None or self.position is None:
+            return None
+        gamma = float(self.row.gamma_i) if self.row is not None else 1.0
+        return State(
+            self.robot_id, max(self.tick, 0), self.t_s, float(self.position[0]), float(self.position[1]), self.yaw,
+            self.region.to_bytes(), min(max(gamma, 0.0), 1.0), self.role, self.goal_distance(),
+            self.estimator.lambda2, self.estimator.trusted,
+        )
+
+    def fresh_peers(self) -> dict[int, _Peer]:
+        """Neighbours whose state is at most ``agent.stale_s`` old."""
+        max_age = self.cfg.agent.stale_s / self.cfg.run.dt_s
+        return {j: p for j, p in self.peers.items() if self.tick - p.received_tick <= max_age and j in self.alive}
+
+    def prepare_edges(self) -> None:
+        """Compute this tick's A_ij row and its gradient from own sensing and fresh neighbours."""
+        self.row = None
+        self.row_ids = []
+        if self.region is None or self.position is None:
+            return
+        peers = self.fresh_peers()
+        ids = sorted(j for j, p in peers.items() if np.hypot(*(self.position - [p.state.x_m, p.state.y_m])) > 0)
+        nbs = [
+            Neighbour(
+                np.array([peers[j].state.x_m, peers[j].state.y_m]), rot2(peers[j].state.yaw_rad), peers[j].region,
+                peers[j].state.gamma,
+            )
+            for j in ids
+        ]
+        self.row = edge_row(self.position, rot2(self.yaw), self.region, nbs, self.cfg.edges, self.nearest_obstacle)
+        self.row_ids = ids
+
+    def est_msg(self) -> Est:
+        """This round's estimator variables."""
+        return Est(self.estimator.vars())
+
+    def est_round(self) -> None:
+        """One estimator round from the neighbours' variables received for it."""
+        weights = {}
+        if self.row is not None:
+            weights = {j: float(w) for j, w in zip(self.row_ids, self.row.weight, strict=True)}
+        linked = {j: v for j, v in self.est_inbox.items() if j in self.fresh_peers() or j in weights}
+        self.estimator.update(weights, linked)
+
+    @property
+    def est_rounds(self) -> int:
+        """Estimator rounds per control tick."""
+        return self.cfg.agent.est_rounds or 2 * max(len(self.alive), 2)
+
+    def command(self) -> tuple[CmdVel, Telemetry]:
+        """The velocity for this tick and the telemetry that explains it."""
+        start = time.perf_counter()
+        u_c = np.zeros(2)
+        u_n = np.zeros(2)
+        est = self.estimator
+        self._update_goal()
+        self.role = self._elect_role()
+        if self.position is not None and est.trusted and self.row is not None:
+            if self.row_ids:
+                v2_j = [est.v2_of(j) for j in self.row_ids]
+                if all(v is not None for v in v2_j):
+                    grad = lambda2_gradient(self.row.gradient, est.v2, np.array(v2_j, dtype=float))
+                    u_c = connectivity_velocity(grad, est.lambda2, self.cfg.agent.lambda2_min)
+            u_n = self._navigation()
+        k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
+        u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if est.trusted else u_c * 0
+        self.last_uc, self.last_un = u_c, u_n
+        self.step_ms = (time.perf_counter() - start) * 1e3
+        cmd = CmdVel(self.robot_id, max(self.tick, 0), float(u[0]), float(u[1]))
+        row = {j: float(w) for j, w in zip(self.row_ids, self.row.weight, strict=True)} if self.row else {}
+        beta = {j: float(b) for j, b in zip(self.row_ids, self.row.beta, strict=True)} if self.row else {}
+        tel = Telemetry(
+            self.robot_id, max(self.tick, 0), self.t_s, est.lambda2, float(np.clip(est.v2, -1.0, 1.0)), est.trusted,
+            row, beta, float(np.linalg.norm(u_c)), float(np.linalg.norm(u_n)), self.step_ms, self.role,
+            self.invalid_messages, 0,
+        )
+        return cmd, tel
+
+    def _navigation(self) -> FloatArray:
+        goal = self.goal
+        if goal is None or self.position is None:
+            return np.zeros(2)
+        delta = np.array([goal.x_m, goal.y_m]) - self.position
+        dist = float(np.linalg.norm(delta))
+        if dist < 1e-9:
+            return np.zeros(2)
+        out: FloatArray = delta / dist * min(self.cfg.agent.nav_speed_mps, dist)
+        return out
+
+    def _update_goal(self) -> None:
+        if not self.goals or self.position is None:
+            return
+        slot = self.goals[0]
+        if slot.reached_at_s is None and self.goal_distance() <= self.cfg.agent.goal_tolerance_m:
+            slot.reached_at_s = self.t_s
+            log.info("robot %d reached goal (%.2f, %.2f)", self.robot_id, slot.goal.x_m, slot.goal.y_m)
+        if slot.reached_at_s is not None and self.t_s - slot.reached_at_s >= slot.goal.hold_s:
+            self.goals.pop(0)
+
+    def _elect_role(self) -> Role:
+        """Leader = the robot with a goal nearest to it among itself and its fresh neighbours."""
+        mine = self.goal_distance()
+        if mine < 0:
+            return "follower"
+        for j, p in self.fresh_peers().items():
+            d = p.state.goal_dist_m
+            if d >= 0 and (d < mine or (d == mine and j < self.robot_id)):
+                return "follower"
+        return "leader"
+
+
+def _epoch(alive: set[int]) -> int:
+    """Same team, same number, on every robot."""
+    return zlib.crc32(",".join(str(i) for i in sorted(alive)).encode())

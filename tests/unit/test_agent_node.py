@@ -1,0 +1,92 @@
+"""Agent nodes against the in-process simulator: estimator, hold-still, goals, roles, liveliness, radio."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.harness import InProcessTeam
+from realm_swarm.config import load_config
+from realm_swarm.robot_messages import Goal
+from sim_server.sim import load_world
+
+
+def team(*overrides: str, seed: int = 1) -> InProcessTeam:
+    cfg = load_config(None, ["robots.count=4", *overrides])
+    return InProcessTeam(cfg, load_world(cfg), seed=seed)
+
+
+def test_robots_hold_still_until_the_estimate_is_trusted_then_it_matches_the_weighted_graph():
+    t = team()
+    first = t.step()
+    assert not any(tel.trusted for tel in first.telemetry)
+    assert np.all(first.commands == 0.0)
+    for _ in range(10):
+        entry = t.step()
+    assert all(tel.trusted for tel in entry.telemetry)
+    ref = entry.weighted_lambda2
+    assert ref > 0.5
+    for tel in entry.telemetry:
+        assert abs(tel.lambda2_est - ref) / ref < 0.01
+    v2 = np.array([tel.v2 for tel in entry.telemetry])
+    assert np.linalg.norm(v2) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_leader_heads_for_its_goal_and_the_team_stays_connected_without_collisions():
+    t = team()
+    for _ in range(5):
+        t.step()
+    assert t.goal(0, 7.0, 5.0) is None
+    start = t.sim.positions[0].copy()
+    connected = []
+    for _ in range(60):
+        entry = t.step()
+        connected.append(entry.obs.truth.connected)
+    assert entry.telemetry[0].role == "leader"
+    assert all(tel.role == "follower" for tel in entry.telemetry[1:])
+    assert t.sim.positions[0, 0] > start[0] + 1.5
+    assert all(connected)
+    assert t.sim.counters.collisions == 0
+
+
+def test_goals_outside_the_world_are_rejected_with_a_reason():
+    t = team()
+    reason = t.nodes[1].on_goal(Goal(50.0, 5.0))
+    assert reason is not None and "outside the world" in reason
+    assert t.nodes[1].goal is None
+
+
+def test_a_dead_robot_is_dropped_and_the_estimator_reconverges_for_the_rest():
+    t = team()
+    for _ in range(8):
+        t.step()
+    t.kill(3)  # its process is gone; its body stays in the sim
+    for _ in range(12):
+        entry = t.step()
+    assert len(entry.telemetry) == 3
+    assert all(3 not in tel.row for tel in entry.telemetry)
+    assert all(tel.trusted for tel in entry.telemetry)
+    ref = entry.weighted_lambda2
+    assert all(abs(tel.lambda2_est - ref) / ref < 0.01 for tel in entry.telemetry)
+
+
+def test_radio_filter_drops_states_from_robots_out_of_sight():
+    # Robots 0 and 1 in the left room, 2 and 3 in the right room, the door out of line.
+    starts = "robots.starts=[[2.0, 2.0], [3.0, 2.0], [17.0, 2.0], [18.0, 2.0]]"
+    t = team(starts, 'radio.model="range+los"', "radio.comm_range_m=30.0")
+    t.step()
+    assert set(t.nodes[0].peers) == {1}
+    assert set(t.nodes[2].peers) == {3}
+    # With the filter off every robot hears every other (as on one machine without the sim's radio).
+    t2 = team(starts, 'radio.model="range+los"', "radio.comm_range_m=30.0", "radio.filter=false")
+    t2.step()
+    assert set(t2.nodes[0].peers) == {1, 2, 3}
+
+
+def test_a_split_team_never_trusts_its_estimate_and_holds_still():
+    starts = "robots.starts=[[2.0, 2.0], [3.0, 2.0], [17.0, 2.0], [18.0, 2.0]]"
+    t = team(starts, 'radio.model="range+los"', "radio.comm_range_m=30.0")
+    for _ in range(10):
+        entry = t.step()
+    assert not any(tel.trusted for tel in entry.telemetry)
+    assert np.all(entry.commands == 0.0)
