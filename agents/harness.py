@@ -81,8 +81,9 @@ class InProcessTeam:
                 if j != node.robot_id and node.admits(j):
                     node.on_state(State.from_bytes(payload))
             node.prepare_edges()
-        for _ in range(live[0].est_rounds if live else 0):
-            outs = {n.robot_id: n.est_msg().to_bytes() for n in live}
+        rounds = live[0].est_rounds if live else 0
+        for r in range(rounds):
+            outs = {n.robot_id: n.est_msg(obs.tick * rounds + r).to_bytes() for n in live}
             for node in live:
                 for j, payload in outs.items():
                     if j != node.robot_id and node.admits(j):

@@ -189,8 +189,13 @@ class AgentNode:
         self.row = edge_row(self.position, rot2(self.yaw), self.region, nbs, self.cfg.edges, self.nearest_obstacle)
         self.row_ids = ids
 
-    def est_msg(self) -> Est:
-        """This round's estimator variables."""
+    def est_msg(self, round_index: int) -> Est:
+        """The estimator variables for global round ``round_index`` (= tick x rounds per tick + r).
+
+        Rounds are numbered from the tick, not counted locally, so robots that restarted
+        at different moments still agree on which round is which.
+        """
+        self.estimator.round = round_index
         return Est(self.estimator.vars())
 
     def est_round(self) -> None:

@@ -87,6 +87,19 @@ def _sim(args: argparse.Namespace) -> int:
     return code
 
 
+def _agent(args: argparse.Namespace) -> int:
+    from agents import runner
+
+    cfg = resolve_config(args)
+    if args.vehicle != "sim":
+        print(f"realm agent: vehicle {args.vehicle!r} is not available yet (only 'sim')", file=sys.stderr)
+        return 2
+    if not 0 <= args.id < cfg.robots.count:
+        print(f"realm agent: --id {args.id} outside the team 0..{cfg.robots.count - 1}", file=sys.stderr)
+        return 2
+    return runner.main(cfg, args.id, _stop_on_signals())
+
+
 def format_summary(summary: dict[str, object]) -> str:
     """The summary as a two-column table."""
     width = max(len(k) for k in summary)
@@ -113,6 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", help="run directory to write (metrics.jsonl, summary.json, logs/)")
     add_common(sim)
     sim.set_defaults(func=_sim)
+    agent = sub.add_parser("agent", help="run one robot: visible region, estimator and controller over Zenoh")
+    agent.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")
+    agent.add_argument("--id", type=int, required=True, help="robot id, 0..robots.count-1")
+    agent.add_argument("--vehicle", default="sim", help="'sim' (the simulator process)")
+    add_common(agent)
+    agent.set_defaults(func=_agent)
     return parser
 
 

@@ -20,8 +20,10 @@ import numpy as np
 from realm_swarm import keys
 from realm_swarm.config import Config, to_toml
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan, TruthMsg
+from realm_swarm.robot_messages import Telemetry
 from realm_swarm.transport import Bus, Inbound
 from realm_swarm.wire import DecodeError
+from sim_server.reports import AgentReports
 from sim_server.rundir import RunDir, Summary, tick_record
 from sim_server.sim import Observation, Simulator
 
@@ -65,7 +67,9 @@ class SimRunner:
         self.cmds: dict[int, _Cmd] = {}
         self.stats = SimStats()
         self.summary = Summary(cfg.robots.count, cfg.run.dt_s)
+        self.reports = AgentReports(cfg.robots.count, cfg.run.dt_s)
         bus.subscribe(keys.robots_all(self.swarm, "cmd_vel"))
+        bus.subscribe(keys.robots_all(self.swarm, "telemetry"))
         bus.subscribe_liveliness(keys.alive_all(self.swarm))
 
     # ---- input -------------------------------------------------------------------------
@@ -79,6 +83,9 @@ class SimRunner:
         """Apply one inbound sample (liveliness change or cmd_vel)."""
         if keys.is_alive(item.key):
             self._handle_token(item)
+            return
+        if item.key.endswith("/telemetry"):
+            self._handle_telemetry(item)
             return
         try:
             key = keys.parse_robot(item.key)
@@ -96,6 +103,18 @@ class SimRunner:
         if old is not None and old.tick > cmd.tick:
             return  # a late answer to an older tick never replaces a newer command
         self.cmds[cmd.robot_id] = _Cmd(cmd.tick, (cmd.vx_mps, cmd.vy_mps), cmd.yaw_rate_rps, time.monotonic())
+
+    def _handle_telemetry(self, item: Inbound) -> None:
+        try:
+            key = keys.parse_robot(item.key)
+            tel = Telemetry.from_bytes(item.payload)
+        except (ValueError, DecodeError) as exc:
+            self._reject(f"{item.key}: {exc}")
+            return
+        if key.robot_id != tel.robot_id or tel.robot_id >= self.cfg.robots.count:
+            self._reject(f"{item.key}: telemetry of robot {tel.robot_id} does not belong here")
+            return
+        self.reports.add(tel)
 
     def _handle_token(self, item: Inbound) -> None:
         try:
@@ -191,7 +210,12 @@ class SimRunner:
         while not stop.is_set():
             if not self.alive:
                 raise RuntimeError(f"tick {tick}: every robot is gone; a lockstep run cannot go on")
-            pending = sorted(i for i in self.alive if i not in self.cmds or self.cmds[i].tick != tick)
+            pending = sorted(
+                i for i in self.alive
+                if i not in self.cmds or self.cmds[i].tick != tick
+                # Robots that report telemetry are waited for until their report of this tick is in.
+                or (i in self.reports.reporters and not self.reports.has(tick, i))
+            )
             if not pending:
                 return
             if time.monotonic() >= resend:
@@ -222,8 +246,6 @@ class SimRunner:
             obs = self.sim.sense()
             self.publish(obs)
             self.summary.add(obs)
-            if self.rundir is not None:
-                self.rundir.write_tick(tick_record(obs, self.sim.counters.collisions))
             self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
             if self.cfg.run.lockstep:
                 self.gather_lockstep(obs, stop)
@@ -237,6 +259,9 @@ class SimRunner:
                 while (left := deadline - time.monotonic()) > 0 and not stop.is_set():
                     self._drain(left)
             v, w = self.commands(obs.tick)
+            agent_fields = self.reports.record(obs.tick, obs.truth)
+            if self.rundir is not None:
+                self.rundir.write_tick({**tick_record(obs, self.sim.counters.collisions), **agent_fields})
             self.sim.advance(v, w)
             if max_ticks and self.sim.tick % progress_every == 0:
                 log.info(
@@ -249,6 +274,7 @@ class SimRunner:
         """summary.json contents."""
         ticks_ms = np.array(self.stats.tick_ms) if self.stats.tick_ms else np.zeros(1)
         return self.summary.to_dict(
+            **self.reports.summary(),
             collisions=self.sim.counters.collisions,
             invalid_messages=self.stats.invalid_messages,
             missed_ticks=self.stats.missed_ticks + self.stats.overruns,

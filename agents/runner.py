@@ -1,0 +1,244 @@
+"""The robot process: a thin Zenoh loop around ``AgentNode``.
+
+Per scan (one per sim tick): own links/odom/scan -> publish state -> wait for the linked
+neighbours' states of this tick -> A_ij row -> estimator rounds (publish, wait for the
+neighbours' same round, update) -> publish cmd_vel and telemetry. Waits end at a
+deadline, never block forever; bad messages are counted and logged; goals arrive as
+puts (JSON or msgpack) or as queries that get an answer.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+
+import numpy as np
+import zenoh
+
+from agents.node import AgentNode
+from realm_swarm import keys
+from realm_swarm.config import Config
+from realm_swarm.messages import Links, Odom, Scan
+from realm_swarm.robot_messages import Est, Goal, State
+from realm_swarm.transport import Bus, Inbound, zenoh_config
+from realm_swarm.wire import DecodeError
+
+log = logging.getLogger("realm.agent")
+
+WAIT_S = 0.5
+"""Longest wait [s, wall] for the neighbours' part of one exchange."""
+
+
+@dataclass
+class _Query:
+    payload: bytes
+    reply: queue.SimpleQueue[str]
+
+
+@dataclass
+class _Pending:
+    odom: Odom | None = None
+    scan: Scan | None = None
+    links: Links | None = None
+    states: dict[int, State] = field(default_factory=dict)
+    est: dict[tuple[int, int], Est] = field(default_factory=dict)
+
+
+class AgentRunner:
+    """Drive one ``AgentNode`` over a ``Bus``."""
+
+    def __init__(self, cfg: Config, node: AgentNode, bus: Bus) -> None:
+        self.cfg = cfg
+        self.node = node
+        self.bus = bus
+        self.swarm = cfg.run.swarm
+        self.me = node.robot_id
+        self.pending = _Pending()
+        self.queries: queue.SimpleQueue[_Query] = queue.SimpleQueue()
+        s = self.swarm
+        for key in (keys.robot(s, self.me, "scan"), keys.robot(s, self.me, "odom"), keys.robot(s, self.me, "goal"),
+                    keys.sim(s, "links"), keys.robots_all(s, "state"), keys.robots_all(s, "est")):
+            bus.subscribe(key)
+        bus.subscribe_liveliness(keys.alive_all(s))
+        self._queryable = bus.session.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
+        bus.declare_token(keys.alive(s, self.me))
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        # Zenoh thread: hand the goal to the loop and wait briefly for its verdict.
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        reply: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self.queries.put(_Query(payload, reply))
+        try:
+            answer = reply.get(timeout=2.0)
+        except queue.Empty:
+            answer = "rejected: the agent did not answer in time"
+        query.reply(query.key_expr, answer.encode())
+
+    def _reject(self, why: str) -> None:
+        self.node.invalid_messages += 1
+        n = self.node.invalid_messages
+        if n <= 10 or n % 100 == 0:
+            log.warning("robot %d rejected message #%d: %s", self.me, n, why)
+
+    def goal_verdict(self, payload: bytes) -> str:
+        """Accept or reject a goal payload; the text is the answer a client sees."""
+        try:
+            goal = Goal.parse(payload)
+        except DecodeError as exc:
+            self._reject(f"goal: {exc}")
+            return f"rejected: {exc}"
+        reason = self.node.on_goal(goal)
+        if reason is not None:
+            return f"rejected: {reason}"
+        log.info("robot %d accepted goal (%.2f, %.2f) hold %.1fs", self.me, goal.x_m, goal.y_m, goal.hold_s)
+        return f"accepted: goal ({goal.x_m:.2f}, {goal.y_m:.2f}) hold {goal.hold_s:.1f}s"
+
+    def handle(self, item: Inbound) -> None:
+        """File one inbound sample."""
+        if keys.is_alive(item.key):
+            try:
+                rid = keys.parse_alive(item.key)
+            except ValueError as exc:
+                if not item.deleted:
+                    self._reject(str(exc))
+                return
+            if rid < self.cfg.robots.count:
+                self.node.on_alive(rid, not item.deleted)
+            return
+        try:
+            if item.key.endswith("/sim/links"):
+                self.pending.links = Links.from_bytes(item.payload)
+                self.node.on_links(self.pending.links)
+                return
+            key = keys.parse_robot(item.key)
+            if key.topic == "goal":
+                self.goal_verdict(item.payload)
+            elif key.topic == "odom":
+                self.pending.odom = Odom.from_bytes(item.payload)
+            elif key.topic == "scan":
+                self.pending.scan = Scan.from_bytes(item.payload)
+            elif key.topic in ("state", "est") and key.robot_id != self.me:
+                if not self.node.admits(key.robot_id):
+                    return
+                if key.topic == "state":
+                    state = State.from_bytes(item.payload)
+                    if state.robot_id != key.robot_id:
+                        raise DecodeError(f"state for robot {state.robot_id} on robot {key.robot_id}'s key")
+                    self.pending.states[state.robot_id] = state
+                    self.node.on_state(state)
+                else:
+                    est = Est.from_bytes(item.payload)
+                    if est.vars.robot_id != key.robot_id:
+                        raise DecodeError(f"est for robot {est.vars.robot_id} on robot {key.robot_id}'s key")
+                    self.pending.est[(est.vars.robot_id, est.vars.round)] = est
+        except (ValueError, DecodeError) as exc:
+            self._reject(f"{item.key}: {exc}")
+
+    def drain(self, timeout_s: float) -> None:
+        """Handle everything queued, waiting up to ``timeout_s`` for the first item."""
+        while True:
+            try:
+                q = self.queries.get_nowait()
+                q.reply.put(self.goal_verdict(q.payload))
+            except queue.Empty:
+                break
+        try:
+            self.handle(self.bus.inbox.get(timeout=max(timeout_s, 0.0)))
+        except queue.Empty:
+            return
+        while True:
+            try:
+                self.handle(self.bus.inbox.get_nowait())
+            except queue.Empty:
+                return
+
+    def _expected_peers(self) -> set[int]:
+        peers = {j for j in self.node.alive if j != self.me}
+        if self.cfg.radio.filter:
+            peers = {j for j in peers if self.node.radio.linked(j)}
+        return peers
+
+    def _wait(self, done: Callable[[], bool], stop: threading.Event) -> bool:
+        deadline = time.monotonic() + WAIT_S
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0 or stop.is_set():
+                return False
+            self.drain(min(left, 0.05))
+        return True
+
+    def _have_round(self, index: int, peers: set[int]) -> bool:
+        return all((j, index) in self.pending.est for j in peers)
+
+    def tick(self, stop: threading.Event) -> None:
+        """Run one control tick on the latest scan."""
+        scan, odom = self.pending.scan, self.pending.odom
+        assert scan is not None and odom is not None
+        tick = scan.tick
+        self.pending.scan = None
+        self.node.on_odom(odom)
+        self.node.on_scan(scan)
+        state = self.node.state_msg()
+        if state is not None:
+            self.bus.put(keys.robot(self.swarm, self.me, "state"), state.to_bytes())
+        # A peer that misses one exchange of this tick is not waited for again until the next.
+        silent: set[int] = set()
+        expected = self._expected_peers()
+        self._wait(lambda: all(
+            j in self.pending.states and self.pending.states[j].tick >= tick for j in expected
+        ), stop)
+        silent |= {j for j in expected if j not in self.pending.states or self.pending.states[j].tick < tick}
+        self.node.prepare_edges()
+        rounds = self.node.est_rounds
+        for r in range(rounds):
+            index = tick * rounds + r
+            self.bus.put(keys.robot(self.swarm, self.me, "est"), self.node.est_msg(index).to_bytes())
+            waiting = self._expected_peers() - silent
+            self._wait(partial(self._have_round, index, waiting), stop)
+            silent |= {j for j in waiting if (j, index) not in self.pending.est}
+            self.node.est_inbox = {j: e.vars for (j, rr), e in self.pending.est.items() if rr == index}
+            self.node.est_round()
+            self.pending.est = {k: v for k, v in self.pending.est.items() if k[1] > index}
+        cmd, tel = self.node.command()
+        self.bus.put(keys.robot(self.swarm, self.me, "cmd_vel"), cmd.to_bytes())
+        sent = sum(self.bus.sent_bytes.values())
+        tel = type(tel)(**{**tel.__dict__, "bytes_sent": int(sent)})
+        self.bus.put(keys.robot(self.swarm, self.me, "telemetry"), tel.to_bytes())
+
+    def run(self, stop: threading.Event) -> None:
+        """Until ``stop``: tick whenever a new scan (with its odometry) has arrived."""
+        while not stop.is_set():
+            self.drain(0.1)
+            scan, odom = self.pending.scan, self.pending.odom
+            if scan is not None and odom is not None and odom.tick == scan.tick:
+                self.tick(stop)
+
+
+def main(cfg: Config, robot_id: int, stop: threading.Event | None = None) -> int:
+    """Run robot ``robot_id``; returns the exit code (0 stopped cleanly, 1 failed)."""
+    stop = stop or threading.Event()
+    bus: Bus | None = None
+    try:
+        from sim_server.sim import load_world
+
+        node = AgentNode(cfg, robot_id, np.random.default_rng(cfg.run.seed * 7919 + robot_id))
+        try:
+            node.set_world_box(load_world(cfg).world.bounds)
+        except (ValueError, OSError) as exc:
+            log.warning("robot %d: world bounds unknown (%s); goals are not range-checked", robot_id, exc)
+        bus = Bus(zenoh_config(cfg.zenoh))
+        runner = AgentRunner(cfg, node, bus)
+        log.info("robot %d up in swarm %s", robot_id, cfg.run.swarm)
+        runner.run(stop)
+        return 0
+    except (ValueError, RuntimeError, OSError) as exc:
+        log.error("robot %d failed: %s", robot_id, exc)
+        return 1
+    finally:
+        if bus is not None:
+            bus.close()

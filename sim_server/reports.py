@@ -1,0 +1,99 @@
+"""The agent side of the run directory, from the robots' telemetry (the sim only records it).
+
+Per tick: the centralized lambda2 and v2 of the A_ij the agents report (symmetrised), each
+robot's estimate, and false edges (beta_ij > 0 where the true segment is occluded). Over
+the run: estimator error percentiles, control step times, bytes per robot per second.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from realm_swarm.connectivity import fiedler
+from realm_swarm.robot_messages import Telemetry
+from sim_server.truth import Truth
+
+
+class AgentReports:
+    """Telemetry by tick, and the run-level statistics derived from it."""
+
+    def __init__(self, robots: int, dt_s: float) -> None:
+        self.robots = robots
+        self.dt_s = dt_s
+        self.by_tick: dict[int, dict[int, Telemetry]] = {}
+        self.rel_errors: list[float] = []
+        self.step_ms: list[float] = []
+        self.false_edges = 0
+        self.bytes_last: dict[int, int] = {}
+        self.ticks = 0
+        self.reporters: set[int] = set()
+
+    def add(self, tel: Telemetry) -> None:
+        """Store one robot's telemetry."""
+        self.by_tick.setdefault(tel.tick, {})[tel.robot_id] = tel
+        self.reporters.add(tel.robot_id)
+        self.bytes_last[tel.robot_id] = max(self.bytes_last.get(tel.robot_id, 0), tel.bytes_sent)
+
+    def has(self, tick: int, robot: int) -> bool:
+        """Whether ``robot`` reported ``tick``."""
+        return robot in self.by_tick.get(tick, {})
+
+    def record(self, tick: int, truth: Truth) -> dict[str, Any]:
+        """The agent fields of ``metrics.jsonl`` for ``tick`` (and count them for the summary)."""
+        tels = self.by_tick.pop(tick, {})
+        for old in [k for k in self.by_tick if k < tick]:
+            del self.by_tick[old]
+        self.ticks += 1
+        out: dict[str, Any] = {
+            "weighted_lambda2": None,
+            "weighted_v2": {},
+            "lambda2_est": {str(i): t.lambda2_est for i, t in sorted(tels.items())},
+            "v2_est": {str(i): t.v2 for i, t in sorted(tels.items())},
+            "trusted": {str(i): t.trusted for i, t in sorted(tels.items())},
+            "false_edges": 0,
+        }
+        if not tels:
+            return out
+        ids = sorted(tels)
+        index = {r: k for k, r in enumerate(ids)}
+        a = np.zeros((len(ids), len(ids)))
+        false = set()
+        for i, t in tels.items():
+            self.step_ms.append(t.step_ms)
+            for j, w in t.row.items():
+                if j in index:
+                    a[index[i], index[j]] += 0.5 * w
+                    a[index[j], index[i]] += 0.5 * w
+            for j, b in t.beta.items():
+                if b > 0.0 and 0 <= j < truth.los.shape[0] and not truth.los[i, j]:
+                    false.add((min(i, j), max(i, j)))
+        self.false_edges += len(false)
+        out["false_edges"] = len(false)
+        if len(ids) >= 2:
+            lam, v2 = fiedler(a)
+            out["weighted_lambda2"] = lam
+            out["weighted_v2"] = {str(r): float(v2[index[r]]) for r in ids}
+            if lam > 1e-9:
+                for t in tels.values():
+                    if t.trusted:
+                        self.rel_errors.append(abs(t.lambda2_est - lam) / lam)
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """The agent fields of ``summary.json``."""
+        def pct(values: list[float], q: float) -> float | None:
+            return float(np.percentile(values, q)) if values else None
+
+        sim_s = self.ticks * self.dt_s
+        total_bytes = sum(self.bytes_last.values())
+        per_robot = total_bytes / max(len(self.bytes_last), 1) / sim_s if sim_s > 0 and self.bytes_last else None
+        return {
+            "false_edges": self.false_edges,
+            "lambda2_est_rel_error_p50": pct(self.rel_errors, 50),
+            "lambda2_est_rel_error_p95": pct(self.rel_errors, 95),
+            "control_step_ms_p50": pct(self.step_ms, 50),
+            "control_step_ms_p99": pct(self.step_ms, 99),
+            "bytes_per_robot_per_s": per_robot,
+        }

@@ -1,0 +1,60 @@
+"""Robot agent processes over Zenoh with the simulator: the distributed estimator, for real."""
+
+from __future__ import annotations
+
+import json
+import uuid
+
+import numpy as np
+import pytest
+
+from tests.integration.procs import free_port, loopback_args, running, spawn, wait_for
+
+
+def run_team(tmp, count: int, duration: float, extra: list[str]) -> list[dict]:
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    port = free_port()
+    common = ["--set", f'run.swarm="{swarm}"', "--set", f"robots.count={count}", *extra]
+    out = tmp / "run"
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--lockstep", "--duration", str(duration), "--out", str(out),
+                 *common, *loopback_args(port, listen=True)], tmp / "sim.log")
+    agents = [
+        spawn(["-m", "realm_swarm.cli", "agent", "--id", str(i), *common, *loopback_args(port, listen=False)],
+              tmp / f"agent{i}.log")
+        for i in range(count)
+    ]
+    with running(sim, *agents):
+        wait_for(lambda: sim.poll() is not None, 240, "the lockstep run to finish")
+        assert all(a.poll() is None for a in agents), "an agent died during the run"
+    assert sim.returncode == 0, (tmp / "sim.log").read_text()[-3000:]
+    assert all(a.returncode == 0 for a in agents), "an agent did not stop cleanly on SIGINT"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["missed_ticks"] == 0 and summary["invalid_messages"] == 0, (tmp / "sim.log").read_text()[-2000:]
+    return [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+# A row along y = 5 through the door of the two-room world: pairs farther than 10 m fade out
+# (alpha), so the weighted graph is banded and its lambda2 is simple (a clear v2 to find).
+ROWS = {
+    4: "[[3.0, 5.0], [8.0, 5.0], [12.0, 5.0], [17.0, 5.0]]",
+    8: "[[1.5, 5.0], [3.6, 5.0], [5.7, 5.0], [7.8, 5.0], [12.2, 5.0], [14.3, 5.0], [16.4, 5.0], [18.5, 5.0]]",
+}
+
+
+@pytest.mark.parametrize("count", [4, 8])
+def test_every_robot_estimates_lambda2_and_v2_of_the_team_graph(tmp_path, count):
+    # Robots hold their positions (no goals, no connectivity gain): a fixed weighted graph.
+    lines = run_team(tmp_path, count, 2.0, ["--set", "agent.k_c=0.0", "--set", f"robots.starts={ROWS[count]}"])
+    last = lines[-1]
+    lam = last["weighted_lambda2"]
+    assert lam is not None and lam > 0.1
+    est = last["lambda2_est"]
+    assert sorted(est) == sorted(str(i) for i in range(count))
+    for i, value in est.items():
+        assert abs(value - lam) / lam < 0.01, (i, value, lam)
+    assert all(last["trusted"].values())
+    v_hat = np.array([last["v2_est"][str(i)] for i in range(count)])
+    v_ref = np.array([last["weighted_v2"][str(i)] for i in range(count)])
+    assert abs(v_hat @ v_ref) / np.linalg.norm(v_hat) >= 0.99
+    # Nobody moved: positions of the first and last tick agree.
+    assert last["positions"] == lines[0]["positions"]
