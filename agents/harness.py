@@ -40,6 +40,9 @@ class InProcessTeam:
         self.nodes = [AgentNode(cfg, i, np.random.default_rng(seed * 7919 + i)) for i in range(cfg.robots.count)]
         for node in self.nodes:
             node.set_world_box(self.sim.world.bounds)
+            rejected = node.queue_scenario_goals()
+            if rejected:
+                raise ValueError(f"robot {node.robot_id}: scenario goal rejected: {rejected[0]}")
         self.log: list[TickLog] = []
         self.dead: set[int] = set()
 

@@ -125,6 +125,16 @@ class AgentNode:
         self.goals.append(_GoalSlot(goal))
         return None
 
+    def queue_scenario_goals(self) -> list[str]:
+        """Queue this robot's goals from ``agent.goals``; returns the rejection reasons (none = all queued)."""
+        reasons = []
+        for g in self.cfg.agent.goals:
+            if g.robot == self.robot_id:
+                why = self.on_goal(Goal(g.x, g.y, g.hold_s))
+                if why is not None:
+                    reasons.append(why)
+        return reasons
+
     def set_world_box(self, box: tuple[float, float, float, float]) -> None:
         """Bounds [m] a goal must fall in (from the scenario)."""
         self._box = box

@@ -231,6 +231,9 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None) -> int
             node.set_world_box(load_world(cfg).world.bounds)
         except (ValueError, OSError) as exc:
             log.warning("robot %d: world bounds unknown (%s); goals are not range-checked", robot_id, exc)
+        rejected = node.queue_scenario_goals()
+        if rejected:
+            raise ValueError(f"scenario goal rejected: {rejected[0]}")
         bus = Bus(zenoh_config(cfg.zenoh))
         runner = AgentRunner(cfg, node, bus)
         log.info("robot %d up in swarm %s", robot_id, cfg.run.swarm)

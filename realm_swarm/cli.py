@@ -8,6 +8,7 @@ import logging
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from types import FrameType
 
@@ -100,6 +101,42 @@ def _agent(args: argparse.Namespace) -> int:
     return runner.main(cfg, args.id, _stop_on_signals())
 
 
+def _goal(args: argparse.Namespace) -> int:
+    from realm_swarm import keys
+    from realm_swarm.robot_messages import Goal
+    from realm_swarm.transport import Bus, zenoh_config
+
+    cfg = resolve_config(args)
+    swarm = args.swarm or cfg.run.swarm
+    try:
+        goal = Goal(float(args.x), float(args.y), float(args.hold))
+        payload = Goal.parse(goal.to_bytes()).to_bytes()  # same validation the agent applies
+    except ValueError as exc:
+        print(f"realm goal: {exc}", file=sys.stderr)
+        return 2
+    bus = Bus(zenoh_config(cfg.zenoh))
+    answers: list[str] = []
+    try:
+        # A fresh peer needs a moment to learn routes to the robot: ask again until answered.
+        deadline = time.monotonic() + args.timeout
+        while not answers and time.monotonic() < deadline:
+            wait = min(1.0, max(deadline - time.monotonic(), 0.1))
+            for reply in bus.session.get(keys.robot(swarm, args.robot, "goal"), payload=payload, timeout=wait):
+                if reply.ok is not None:
+                    answers.append(reply.ok.payload.to_bytes().decode(errors="replace"))
+                elif reply.err is not None:
+                    answers.append(f"error: {reply.err.payload.to_bytes().decode(errors='replace')}")
+    finally:
+        bus.close()
+    if not answers:
+        print(f"realm goal: robot {args.robot} of swarm {swarm!r} did not answer within {args.timeout:.1f}s",
+              file=sys.stderr)
+        return 1
+    for answer in answers:
+        print(f"robot {args.robot}: {answer}")
+    return 0 if all(a.startswith("accepted") for a in answers) else 1
+
+
 def format_summary(summary: dict[str, object]) -> str:
     """The summary as a two-column table."""
     width = max(len(k) for k in summary)
@@ -132,6 +169,16 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--vehicle", default="sim", help="'sim' (the simulator process)")
     add_common(agent)
     agent.set_defaults(func=_agent)
+    goal = sub.add_parser("goal", help="send a goal to one robot and print its answer")
+    goal.add_argument("robot", type=int)
+    goal.add_argument("x", type=float, help="[m; world]")
+    goal.add_argument("y", type=float, help="[m; world]")
+    goal.add_argument("--hold", type=float, default=0.0, help="seconds to hold once reached")
+    goal.add_argument("--swarm", help="swarm name (default: run.swarm of the config)")
+    goal.add_argument("--config", dest="config", help="scenario TOML for the Zenoh settings")
+    goal.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the answer")
+    add_common(goal)
+    goal.set_defaults(func=_goal)
     return parser
 
 

@@ -172,6 +172,16 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class GoalEntry:
+    """One goal of the scenario's sequence for robot ``robot``."""
+
+    robot: int
+    x: float
+    y: float
+    hold_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     """The robot process: region, controller and estimator settings."""
 
@@ -191,6 +201,8 @@ class AgentConfig:
     goal_tolerance_m: float = 0.3
     est_rounds: int = 0
     """Estimator rounds per control tick; 0 = 2 x team size."""
+    goals: list[GoalEntry] = field(default_factory=list)
+    """Goal sequence of the scenario (``[[agent.goals]]`` tables), queued in order per robot."""
 
     def __post_init__(self) -> None:
         for name in ("flip_radius_m", "stale_s", "k_n", "k_n_leader", "nav_speed_mps", "goal_tolerance_m"):
@@ -199,6 +211,9 @@ class AgentConfig:
         _positive("agent.lambda2_min", self.lambda2_min, allow_zero=True)
         if not 0 <= self.est_rounds <= 10_000:
             raise ConfigError(f"agent.est_rounds: must be in [0, 10000], got {self.est_rounds}")
+        for k, g in enumerate(self.goals):
+            if g.robot < 0 or g.hold_s < 0:
+                raise ConfigError(f"agent.goals[{k}]: robot must be >= 0 and hold_s >= 0")
 
 
 @dataclass(frozen=True)
@@ -216,6 +231,9 @@ class Config:
     agent: AgentConfig = field(default_factory=AgentConfig)
 
     def __post_init__(self) -> None:
+        for k, g in enumerate(self.agent.goals):
+            if g.robot >= self.robots.count:
+                raise ConfigError(f"agent.goals[{k}]: robot {g.robot} is not in the team of {self.robots.count}")
         if self.agent.flip_radius_m <= self.lidar.max_range_m:
             raise ConfigError(
                 f"agent.flip_radius_m ({self.agent.flip_radius_m}) must exceed "

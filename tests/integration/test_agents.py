@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import time
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,3 +60,52 @@ def test_every_robot_estimates_lambda2_and_v2_of_the_team_graph(tmp_path, count)
     assert abs(v_hat @ v_ref) / np.linalg.norm(v_hat) >= 0.99
     # Nobody moved: positions of the first and last tick agree.
     assert last["positions"] == lines[0]["positions"]
+
+
+def test_goals_from_realm_goal_and_from_zenoh_cli_reach_the_agent(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    port = free_port()
+    common = ["--set", f'run.swarm="{swarm}"', "--set", "robots.count=1", "--set", "robots.starts=[[2.0, 2.0]]"]
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", *common, *loopback_args(port, listen=True)],
+                tmp_path / "sim.log")
+    agent = spawn(["-m", "realm_swarm.cli", "agent", "--id", "0", *common, *loopback_args(port, listen=False)],
+                  tmp_path / "agent.log")
+    client = loopback_args(port, listen=False)
+    with running(sim, agent):
+        wait_for(lambda: "up in swarm" in (tmp_path / "agent.log").read_text(), 30, "the agent to start")
+
+        def realm_goal(*args: str) -> subprocess.CompletedProcess[str]:
+            return subprocess.run(
+                [sys.executable, "-m", "realm_swarm.cli", "goal", "--swarm", swarm, *args, *client],
+                capture_output=True, text=True, timeout=60,
+            )
+
+        ok = realm_goal("0", "4.0", "2.5", "--hold", "1")
+        assert ok.returncode == 0, ok.stderr
+        assert "robot 0: accepted: goal (4.00, 2.50) hold 1.0s" in ok.stdout
+        bad = realm_goal("0", "400.0", "2.5")
+        assert bad.returncode == 1 and "rejected" in bad.stdout and "outside the world" in bad.stdout
+        # An independent client: PyPI's zenoh-cli puts plain JSON text.
+        zenoh_cli = shutil.which("zenoh") or str(Path(sys.executable).parent / "zenoh")
+        log = tmp_path / "agent.log"
+
+        def put_until(value: str, seen: str) -> None:
+            # A one-shot client may publish before it has a route to the robot; publish again until it lands.
+            deadline = time.monotonic() + 60
+            while seen not in log.read_text():
+                assert time.monotonic() < deadline, f"{value} never reached the agent"
+                done = subprocess.run(
+                    [zenoh_cli, "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0",
+                     "--cfg", "scouting/multicast/enabled:false", "put", "-k", f"realm/{swarm}/robot/0/goal",
+                     "-v", value],
+                    capture_output=True, text=True, timeout=60,
+                )
+                assert done.returncode == 0, done.stderr
+
+        put_until('{"x": 3, "y": 1.5}', "accepted goal (3.00, 1.50)")
+        put_until('{"x": "three"}', "goal.x: expected a number")
+        assert agent.poll() is None
