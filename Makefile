@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint bench clean
+.PHONY: test lint bench demo clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/realm bench
+
+# The paper's navigation demo on the built-in office: sim + 4 robot processes, lockstep, headless.
+demo: $(STAMP)
+	$(BIN)/realm launch configs/demo.toml --lockstep --out runs/demo
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -71,6 +71,8 @@ class AgentNode:
         self.last_un = np.zeros(2)
         self.step_ms = 0.0
         self.role: Role = "follower"
+        self.goals_reached = 0
+        self.goals_total = 0
 
     # ---- inputs -------------------------------------------------------------------------
     def on_links(self, links: Links) -> None:
@@ -123,6 +125,7 @@ class AgentNode:
         if not (x0 <= goal.x_m <= x1 and y0 <= goal.y_m <= y1):
             return f"goal ({goal.x_m:.2f}, {goal.y_m:.2f}) is outside the world [{x0}, {x1}] x [{y0}, {y1}]"
         self.goals.append(_GoalSlot(goal))
+        self.goals_total += 1
         return None
 
     def queue_scenario_goals(self) -> list[str]:
@@ -246,7 +249,7 @@ class AgentNode:
         tel = Telemetry(
             self.robot_id, max(self.tick, 0), self.t_s, est.lambda2, float(np.clip(est.v2, -1.0, 1.0)), est.trusted,
             row, beta, float(np.linalg.norm(u_c)), float(np.linalg.norm(u_n)), self.step_ms, self.role,
-            self.invalid_messages, 0,
+            self.invalid_messages, 0, self.goals_reached, self.goals_total,
         )
         return cmd, tel
 
@@ -267,6 +270,7 @@ class AgentNode:
         slot = self.goals[0]
         if slot.reached_at_s is None and self.goal_distance() <= self.cfg.agent.goal_tolerance_m:
             slot.reached_at_s = self.t_s
+            self.goals_reached += 1
             log.info("robot %d reached goal (%.2f, %.2f)", self.robot_id, slot.goal.x_m, slot.goal.y_m)
         if slot.reached_at_s is not None and self.t_s - slot.reached_at_s >= slot.goal.hold_s:
             self.goals.pop(0)

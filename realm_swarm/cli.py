@@ -137,6 +137,19 @@ def _goal(args: argparse.Namespace) -> int:
     return 0 if all(a.startswith("accepted") for a in answers) else 1
 
 
+def _launch(args: argparse.Namespace) -> int:
+    from realm_swarm import launch
+
+    cfg = resolve_config(args)
+    out = Path(args.out) if args.out else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    code = launch.main(cfg, args.config, list(args.overrides), out, args.lockstep, _stop_on_signals())
+    summary = out / "summary.json"
+    if summary.exists():
+        print(format_summary(json.loads(summary.read_text())))
+        print(f"run directory: {out}")
+    return code
+
+
 def format_summary(summary: dict[str, object]) -> str:
     """The summary as a two-column table."""
     width = max(len(k) for k in summary)
@@ -169,6 +182,12 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--vehicle", default="sim", help="'sim' (the simulator process)")
     add_common(agent)
     agent.set_defaults(func=_agent)
+    launch = sub.add_parser("launch", help="start the sim and one process per robot; write a run directory")
+    launch.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")
+    launch.add_argument("--lockstep", action="store_true", help="reproducible, faster than real time")
+    launch.add_argument("--out", help="run directory (default runs/<timestamp>)")
+    add_common(launch)
+    launch.set_defaults(func=_launch)
     goal = sub.add_parser("goal", help="send a goal to one robot and print its answer")
     goal.add_argument("robot", type=int)
     goal.add_argument("x", type=float, help="[m; world]")

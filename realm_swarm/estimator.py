@@ -20,7 +20,8 @@ errors in the deflation and the norm bend the vector the iteration converges on.
 exact sums and common scaling the iterate is the centralized one, step for step.
 
 x is kept across control ticks (warm start). The estimate is ``trusted`` only after
-``min_periods`` complete periods since the last restart and once lambda2 has settled;
+``min_periods`` complete periods since the last restart and while the iterate is near an
+eigenvector (relative residual |L x - lambda2 x| / (lambda2 |x|) below ``residual_tol``);
 until then the controller must hold the robot still. A change of team (liveliness)
 restarts the estimator under a new ``epoch``; robots only combine values of the same
 epoch and round.
@@ -29,13 +30,12 @@ epoch and round.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
-Terms = tuple[float, float, float, float]
-"""One robot's snapshot terms: x, x^2, x (L x), weighted degree."""
+Terms = tuple[float, float, float, float, float]
+"""One robot's snapshot terms: x, x^2, x (L x), (L x)^2, weighted degree."""
 
 
 @dataclass(frozen=True)
@@ -59,9 +59,8 @@ class EstimatorParams:
     eps_scale: float = 0.5
     min_periods: int = 3
     """Complete periods after a restart before the estimate may be trusted."""
-    settle_rel: float = 0.01
-    """Trusted once lambda2 moved less than this (relative) over the last ``settle_window`` periods."""
-    settle_window: int = 3
+    residual_tol: float = 0.1
+    """Trusted while |L x - lambda2 x| <= residual_tol lambda2 |x| (x near an eigenvector)."""
 
 
 @dataclass
@@ -77,6 +76,8 @@ class FiedlerEstimator:
     x: float = 0.0
     lambda2: float = 0.0
     """Latest lambda2 estimate (>= 0)."""
+    residual: float = math.inf
+    """Relative eigen-residual of the last complete snapshot."""
     complete: bool = False
     """The last period had every robot's terms."""
     _v2: float = 0.0
@@ -84,7 +85,6 @@ class FiedlerEstimator:
     _snap_x: float = 0.0
     _eps: float = 0.0
     _table: dict[int, Terms] = field(default_factory=dict)
-    _history: deque[float] = field(default_factory=deque)
     _steps: int = 0
 
     def __post_init__(self) -> None:
@@ -110,8 +110,8 @@ class FiedlerEstimator:
         self._eps = self.params.eps_scale / max(team_size - 1, 1)
         self._table = {}
         self.lambda2 = 0.0
+        self.residual = math.inf
         self.complete = False
-        self._history.clear()
         self._steps = 0
 
     def vars(self) -> EstimatorVars:
@@ -132,7 +132,7 @@ class FiedlerEstimator:
         if phase == 0:
             degree = sum(float(weights.get(v.robot_id, 0.0)) for v in peers)
             self._snap_x = self.x
-            self._table = {self.robot_id: (self.x, self.x * self.x, self.x * lx, degree)}
+            self._table = {self.robot_id: (self.x, self.x * self.x, self.x * lx, lx * lx, degree)}
         else:
             for v in peers:
                 for rid, terms in v.table.items():
@@ -147,21 +147,21 @@ class FiedlerEstimator:
         self.complete = len(self._table) == n
         terms = np.array(list(self._table.values()))
         k = terms.shape[0]
-        sum_x, sum_x2, sum_xlx = (float(s) for s in terms[:, :3].sum(axis=0))
+        sum_x, sum_x2, sum_xlx, sum_lx2 = (float(s) for s in terms[:, :4].sum(axis=0))
         mean = sum_x / k
         norm2 = sum_x2 - k * mean * mean
         self._steps += 1
         if n >= 2 and norm2 > 0.0:
             self.lambda2 = max(sum_xlx / norm2, 0.0)
+            # |L x - lambda x| / (lambda |x|): how far the iterate is from an eigenvector.
+            spread = max(sum_lx2 / norm2 - self.lambda2**2, 0.0)
+            self.residual = math.sqrt(spread) / max(self.lambda2, 1e-12)
             self._v2 = (self._snap_x - mean) / math.sqrt(norm2)
             self._v2_all = {rid: (t[0] - mean) / math.sqrt(norm2) for rid, t in self._table.items()}
             # Same table on every robot -> same shift on every robot.
             shift = math.floor(math.log2(float(np.max(np.abs(terms[:, 0] - mean)))))
             self.x = math.ldexp(self.x - mean, -shift)
-            self._eps = self.params.eps_scale / max(float(terms[:, 3].max()), 1e-9)
-        self._history.append(self.lambda2)
-        while len(self._history) > self.params.settle_window:
-            self._history.popleft()
+            self._eps = self.params.eps_scale / max(float(terms[:, 4].max()), 1e-9)
 
     @property
     def v2(self) -> float:
@@ -174,11 +174,11 @@ class FiedlerEstimator:
 
     @property
     def trusted(self) -> bool:
-        """Enough complete periods since the last restart and lambda2 has settled."""
+        """Enough complete periods since the last restart, and the iterate is near an eigenvector.
+
+        The residual test, not a "lambda2 stopped changing" test: in motion lambda2 moves
+        by design, and a converged iterate tracks it.
+        """
         if self.team_size < 2 or not self.complete or self._steps < self.params.min_periods:
             return False
-        if len(self._history) < self.params.settle_window:
-            return False
-        hist = np.array(self._history)
-        scale = max(abs(float(hist[-1])), 1e-9)
-        return bool(np.ptp(hist) / scale <= self.params.settle_rel)
+        return self.residual <= self.params.residual_tol

@@ -90,7 +90,7 @@ class Est:
     vars: EstimatorVars
 
     def to_bytes(self) -> bytes:
-        """Encode (the table as [id, x, x^2, x L x, degree] rows)."""
+        """Encode (the table as [id, x, x^2, x L x, (L x)^2, degree] rows)."""
         v = self.vars
         rows = [[rid, *terms] for rid, terms in sorted(v.table.items())]
         return pack(self.KIND, {"robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x, "table": rows})
@@ -105,15 +105,16 @@ class Est:
             raise DecodeError(f"{k}.table: expected a list of at most {MAX_ROBOTS} rows")
         table: dict[int, Terms] = {}
         for n, row in enumerate(rows):
-            if not isinstance(row, list) or len(row) != 5:
-                raise DecodeError(f"{k}.table[{n}]: expected [id, x, x2, xlx, degree]")
-            item = dict(zip(("id", "x", "x2", "xlx", "degree"), row, strict=True))
+            if not isinstance(row, list) or len(row) != 6:
+                raise DecodeError(f"{k}.table[{n}]: expected [id, x, x2, xlx, lx2, degree]")
+            item = dict(zip(("id", "x", "x2", "xlx", "lx2", "degree"), row, strict=True))
             where = f"{k}.table[{n}]"
             rid = get_int(where, item, "id", 0, MAX_ROBOTS - 1)
             table[rid] = (
                 get_float(where, item, "x", -1e150, 1e150),
                 get_float(where, item, "x2", 0.0, 1e300),
                 get_float(where, item, "xlx", -1e300, 1e300),
+                get_float(where, item, "lx2", 0.0, 1e300),
                 get_float(where, item, "degree", 0.0, float(MAX_ROBOTS)),
             )
         return cls(
@@ -194,6 +195,8 @@ class Telemetry:
     role: Role
     invalid_messages: int
     bytes_sent: int
+    goals_reached: int = 0
+    goals_total: int = 0
 
     def to_bytes(self) -> bytes:
         """Encode."""
@@ -238,4 +241,6 @@ class Telemetry:
             role,  # type: ignore[arg-type]
             get_int(k, d, "invalid_messages", 0),
             get_int(k, d, "bytes_sent", 0),
+            get_int(k, d, "goals_reached", 0, 1_000_000),
+            get_int(k, d, "goals_total", 0, 1_000_000),
         )

@@ -29,12 +29,16 @@ class AgentReports:
         self.bytes_last: dict[int, int] = {}
         self.ticks = 0
         self.reporters: set[int] = set()
+        self.goals: dict[int, tuple[int, int]] = {}
+        self.invalid: dict[int, int] = {}
 
     def add(self, tel: Telemetry) -> None:
         """Store one robot's telemetry."""
         self.by_tick.setdefault(tel.tick, {})[tel.robot_id] = tel
         self.reporters.add(tel.robot_id)
         self.bytes_last[tel.robot_id] = max(self.bytes_last.get(tel.robot_id, 0), tel.bytes_sent)
+        self.goals[tel.robot_id] = (tel.goals_reached, tel.goals_total)
+        self.invalid[tel.robot_id] = tel.invalid_messages
 
     def has(self, tick: int, robot: int) -> bool:
         """Whether ``robot`` reported ``tick``."""
@@ -96,4 +100,7 @@ class AgentReports:
             "control_step_ms_p50": pct(self.step_ms, 50),
             "control_step_ms_p99": pct(self.step_ms, 99),
             "bytes_per_robot_per_s": per_robot,
+            "goals_reached": sum(g[0] for g in self.goals.values()) if self.goals else None,
+            "goals_total": sum(g[1] for g in self.goals.values()) if self.goals else None,
+            "agent_invalid_messages": sum(self.invalid.values()),
         }

@@ -273,10 +273,12 @@ class SimRunner:
     def summary_dict(self, status: str, error: str | None) -> dict[str, object]:
         """summary.json contents."""
         ticks_ms = np.array(self.stats.tick_ms) if self.stats.tick_ms else np.zeros(1)
+        agent = self.reports.summary()
         return self.summary.to_dict(
-            **self.reports.summary(),
+            **agent,
             collisions=self.sim.counters.collisions,
-            invalid_messages=self.stats.invalid_messages,
+            invalid_messages=self.stats.invalid_messages + agent["agent_invalid_messages"],
+            sim_invalid_messages=self.stats.invalid_messages,
             missed_ticks=self.stats.missed_ticks + self.stats.overruns,
             speed_clipped=self.sim.counters.speed_clipped,
             sim_tick_ms_p50=float(np.percentile(ticks_ms, 50)),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 import uuid
 from pathlib import Path
@@ -109,3 +110,49 @@ def test_goals_from_realm_goal_and_from_zenoh_cli_reach_the_agent(tmp_path):
         put_until('{"x": 3, "y": 1.5}', "accepted goal (3.00, 1.50)")
         put_until('{"x": "three"}', "goal.x: expected a number")
         assert agent.poll() is None
+
+
+def test_realm_launch_runs_a_scenario_and_a_sigkilled_robot_is_dropped_by_the_others(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "scenario.toml"
+    cfg.write_text(
+        f'[run]\nswarm = "t{uuid.uuid4().hex[:8]}"\nduration_s = 6.0\n[robots]\ncount = 3\n'
+        "[[agent.goals]]\nrobot = 0\nx = 6.0\ny = 5.0\n"
+    )
+    out = tmp_path / "run"
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "realm_swarm.cli", "launch", str(cfg), "--lockstep", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        metrics = out / "metrics.jsonl"
+        wait_for(lambda: metrics.exists() and metrics.read_text().count("\n") >= 10, 120, "the run to get going")
+        # Find robot 2's process and SIGKILL it.
+        pids = subprocess.run(["pgrep", "-f", f"agent {cfg} --id 2"], capture_output=True, text=True).stdout.split()
+        assert pids, "robot 2's process not found"
+        killed_at = time.monotonic()
+        for pid in pids:
+            os.kill(int(pid), signal.SIGKILL)
+        logs = [out / "logs" / f"agent{i}.out" for i in (0, 1)]
+        wait_for(lambda: all("robot 2 is gone" in p.read_text() for p in logs), 10, "the others to notice robot 2")
+        assert time.monotonic() - killed_at < 2.0 + 0.5  # noticed within ~2 s (polling adds a little)
+        text, _ = launch.communicate(timeout=180)
+    finally:
+        if launch.poll() is None:
+            launch.send_signal(signal.SIGINT)
+            launch.wait(timeout=30)
+    assert launch.returncode == 0, text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["ticks"] == 60
+    assert summary["robot_exit_codes"]["2"] == -9
+    assert summary["goals_total"] == 1
+    assert "connected_fraction" in text and "run directory" in text
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert set(lines[-1]["lambda2_est"]) == {"0", "1"}  # robot 2 no longer reports
+    assert all(lines[-1]["trusted"].values())
+    for name in ("sim.out", "agent0.out", "agent1.out", "agent2.out", "sim.log"):
+        assert (out / "logs" / name).exists()
+    assert (out / "config.toml").exists()

@@ -46,15 +46,15 @@ def test_state_rejects_bad_fields(change, needle):
 
 
 def test_est_round_trips():
-    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 1.5), 0: (0.5, 0.25, -0.2, 2.0)})
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5), 0: (0.5, 0.25, -0.2, 0.3, 2.0)})
     back = Est.from_bytes(Est(v).to_bytes()).vars
     assert back == v
 
 
 def test_est_rejects_malformed_tables():
-    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 1.5)})
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5)})
     raw = msgpack.unpackb(Est(v).to_bytes())
-    raw["table"] = [[3, 1.0, -1.0, 0.0, 1.0]]  # negative x^2
+    raw["table"] = [[3, 1.0, -1.0, 0.0, 0.0, 1.0]]  # negative x^2
     with pytest.raises(DecodeError, match=r"table\[0\]\.x2"):
         Est.from_bytes(msgpack.packb(raw))
     raw["table"] = [[3, 1.0]]

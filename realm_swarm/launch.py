@@ -1,0 +1,111 @@
+"""``realm launch``: the sim and one process per robot, supervised, into one run directory."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO
+
+from realm_swarm.config import Config
+
+log = logging.getLogger("realm.launch")
+
+GRACE_S = 5.0
+"""Wall time a process gets to stop after SIGINT before SIGKILL."""
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _stop(proc: subprocess.Popen[bytes], name: str) -> None:
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=GRACE_S)
+    except subprocess.TimeoutExpired:
+        log.warning("%s ignored SIGINT for %.0fs; killing it", name, GRACE_S)
+        proc.kill()
+        proc.wait(timeout=GRACE_S)
+
+
+def main(
+    cfg: Config,
+    config_path: str | None,
+    overrides: list[str],
+    out: Path,
+    lockstep: bool,
+    stop: threading.Event,
+) -> int:
+    """Run the scenario; returns the sim's exit code (non-zero when the run failed)."""
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    port = free_loopback_port()
+    base = [sys.executable, "-m", "realm_swarm.cli"]
+    cfg_arg = [config_path] if config_path else []
+    sets: list[str] = []
+    for item in overrides:
+        sets += ["--set", item]
+    # Everything stays on loopback unless the config names its own endpoints.
+    net = ["--set", "zenoh.multicast_scouting=false"] if not cfg.zenoh.connect and not cfg.zenoh.listen else []
+    sim_net = [*net, "--listen", f"tcp/127.0.0.1:{port}"] if net else []
+    agent_net = [*net, "--listen", "tcp/127.0.0.1:0", "--connect", f"tcp/127.0.0.1:{port}"] if net else []
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    files: list[IO[bytes]] = []
+
+    def spawn(name: str, args: list[str]) -> subprocess.Popen[bytes]:
+        f = (logs / f"{name}.out").open("wb")
+        files.append(f)
+        return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=env)
+
+    mode = ["--lockstep"] if lockstep else []
+    sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, "--out", str(out), *sim_net])
+    agents = {
+        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_net])
+        for i in range(cfg.robots.count)
+    }
+    log.info("launched sim (pid %d) and %d robots; run directory %s", sim.pid, len(agents), out)
+    reported: set[int] = set()
+    try:
+        while sim.poll() is None:
+            if stop.wait(0.2):
+                log.info("stopping on request")
+                _stop(sim, "sim")
+                break
+            for i, proc in agents.items():
+                if proc.poll() is not None and i not in reported:
+                    reported.add(i)
+                    log.warning("robot %d exited with code %s (see logs/agent%d.out)", i, proc.returncode, i)
+    finally:
+        _stop(sim, "sim")
+        for i, proc in agents.items():
+            _stop(proc, f"robot {i}")
+        for f in files:
+            f.close()
+    summary_path = out / "summary.json"
+    if not summary_path.exists():
+        log.error("the sim wrote no summary (exit code %s); see %s", sim.returncode, logs / "sim.out")
+        return 1
+    summary = json.loads(summary_path.read_text())
+    summary["robot_exit_codes"] = {str(i): p.returncode for i, p in agents.items()}
+    summary["wall_time_s"] = round(time.monotonic() - _START, 3)
+    summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    if summary.get("status") != "completed":
+        log.error("run %s: %s", summary.get("status"), summary.get("error"))
+        return sim.returncode or 1
+    return 0
+
+
+_START = time.monotonic()
