@@ -34,9 +34,11 @@ class TickLog:
 class InProcessTeam:
     """Run ``cfg.robots.count`` nodes against a ``Simulator`` in lockstep."""
 
-    def __init__(self, cfg: Config, world: BuiltinWorld, seed: int = 0) -> None:
+    def __init__(self, cfg: Config, world: BuiltinWorld, seed: int = 0, centralized: bool = False) -> None:
+        """``centralized``: the controller gets the exact lambda2/v2 of the team's A (the reference)."""
         self.cfg = cfg
-        self.sim = Simulator(cfg, world, np.random.default_rng(seed))
+        self.centralized = centralized
+        self.sim = Simulator(cfg, world, np.random.default_rng(cfg.run.seed))
         self.nodes = [AgentNode(cfg, i, np.random.default_rng(seed * 7919 + i)) for i in range(cfg.robots.count)]
         for node in self.nodes:
             node.set_world_box(self.sim.world.bounds)
@@ -84,7 +86,20 @@ class InProcessTeam:
                 if j != node.robot_id and node.admits(j):
                     node.on_state(State.from_bytes(payload))
             node.prepare_edges()
-        rounds = live[0].est_rounds if live else 0
+        if self.centralized and len(live) >= 2:
+            ids = [n.robot_id for n in live]
+            index = {r: k for k, r in enumerate(ids)}
+            a = np.zeros((len(ids), len(ids)))
+            for n in live:
+                if n.row is not None:
+                    for j, w in zip(n.row_ids, n.row.weight, strict=True):
+                        if j in index:
+                            a[index[n.robot_id], index[j]] += 0.5 * w
+                            a[index[j], index[n.robot_id]] += 0.5 * w
+            lam, v2 = fiedler(a)
+            for n in live:
+                n.exact = (lam, {r: float(v2[index[r]]) for r in ids})
+        rounds = 0 if self.centralized else (live[0].est_rounds if live else 0)
         for r in range(rounds):
             outs = {n.robot_id: n.est_msg(obs.tick * rounds + r).to_bytes() for n in live}
             for node in live:

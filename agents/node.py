@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,8 @@ class AgentNode:
         self.role: Role = "follower"
         self.goals_reached = 0
         self.goals_total = 0
+        self.exact: tuple[float, dict[int, float]] | None = None
+        """Centralized reference only: (lambda2, v2 by robot) replacing the estimator's."""
 
     # ---- inputs -------------------------------------------------------------------------
     def on_links(self, links: Links) -> None:
@@ -232,15 +235,22 @@ class AgentNode:
         est = self.estimator
         self._update_goal()
         self.role = self._elect_role()
-        if self.position is not None and est.trusted and self.row is not None:
+        v2_of: Callable[[int], float | None]
+        if self.exact is not None:
+            lam, v2_all = self.exact
+            trusted, v2_of = True, v2_all.get
+            v2_i = v2_all[self.robot_id]
+        else:
+            lam, trusted, v2_of, v2_i = est.lambda2, est.trusted, est.v2_of, est.v2
+        if self.position is not None and trusted and self.row is not None:
             if self.row_ids:
-                v2_j = [est.v2_of(j) for j in self.row_ids]
+                v2_j = [v2_of(j) for j in self.row_ids]
                 if all(v is not None for v in v2_j):
-                    grad = lambda2_gradient(self.row.gradient, est.v2, np.array(v2_j, dtype=float))
-                    u_c = connectivity_velocity(grad, est.lambda2, self.cfg.agent.lambda2_min)
+                    grad = lambda2_gradient(self.row.gradient, v2_i, np.array(v2_j, dtype=float))
+                    u_c = connectivity_velocity(grad, lam, self.cfg.agent.lambda2_min)
             u_n = self._navigation()
         k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
-        u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if est.trusted else u_c * 0
+        u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
         self.last_uc, self.last_un = u_c, u_n
         self.step_ms = (time.perf_counter() - start) * 1e3
         cmd = CmdVel(self.robot_id, max(self.tick, 0), float(u[0]), float(u[1]))

@@ -1,0 +1,60 @@
+"""The paper's navigation scenario in lockstep: robot processes over Zenoh vs the centralized reference."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.harness import InProcessTeam
+from realm_swarm.config import load_config
+from sim_server.sim import load_world
+
+DEMO = Path(__file__).resolve().parents[2] / "configs" / "demo.toml"
+TICKS = 250
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("nav")
+    overrides = [f"run.duration_s={TICKS / 10}", f'run.swarm="t{uuid.uuid4().hex[:8]}"']
+    out = tmp / "run"
+    args = [sys.executable, "-m", "realm_swarm.cli", "launch", str(DEMO), "--lockstep", "--out", str(out)]
+    for o in overrides:
+        args += ["--set", o]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:]
+    distributed = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    summary = json.loads((out / "summary.json").read_text())
+    cfg = load_config(DEMO, overrides)
+    team = InProcessTeam(cfg, load_world(cfg, DEMO.parent), centralized=True)
+    central = [team.step() for _ in range(TICKS)]
+    return distributed, summary, central, team
+
+
+def test_navigation_keeps_true_los_with_no_collisions_and_no_false_edges(runs):
+    distributed, summary, _, _ = runs
+    assert len(distributed) == TICKS
+    assert all(line["true_connected"] for line in distributed)
+    assert summary["connected_fraction"] == 1.0
+    assert summary["collisions"] == 0 and summary["false_edges"] == 0
+    assert summary["missed_ticks"] == 0 and summary["invalid_messages"] == 0
+    assert summary["goals_total"] == 5
+    # The leader makes progress toward its first goal (5.5, 19.5) from (5.5, 8.0).
+    assert distributed[-1]["positions"]["0"][1] > distributed[0]["positions"]["0"][1] + 3.0
+
+
+def test_robot_processes_follow_the_centralized_reference_within_half_a_metre(runs):
+    distributed, summary, central, team = runs
+    deviation = [
+        max(np.hypot(*(np.array(line["positions"][str(i)]) - entry.obs.positions[i])) for i in range(4))
+        for line, entry in zip(distributed[:200], central[:200], strict=True)
+    ]
+    assert max(deviation) < 0.5
+    reached_central = sum(node.goals_reached for node in team.nodes)
+    assert summary["goals_reached"] == reached_central
