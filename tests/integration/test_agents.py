@@ -156,3 +156,88 @@ def test_realm_launch_runs_a_scenario_and_a_sigkilled_robot_is_dropped_by_the_ot
     for name in ("sim.out", "agent0.out", "agent1.out", "agent2.out", "sim.log"):
         assert (out / "logs" / name).exists()
     assert (out / "config.toml").exists()
+
+
+def test_hull_received_is_what_the_robot_built_and_garbage_on_every_key_is_counted(tmp_path):
+    import math
+
+    import msgpack
+
+    from realm_swarm import keys
+    from realm_swarm.config import ZenohConfig
+    from realm_swarm.messages import Scan
+    from realm_swarm.robot_messages import State, Telemetry
+    from realm_swarm.transport import Bus, zenoh_config
+    from realm_swarm.visibility import VisibleRegion
+    from realm_swarm.wire import DecodeError
+
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    port = free_port()
+    common = ["--set", f'run.swarm="{swarm}"', "--set", "robots.count=2",
+              "--set", "robots.starts=[[2.0, 2.0], [4.0, 3.0]]", "--set", "agent.k_c=0.0"]
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", *common, *loopback_args(port, listen=True)],
+                tmp_path / "sim.log")
+    agents = [spawn(["-m", "realm_swarm.cli", "agent", "--id", str(i), *common, *loopback_args(port, listen=False)],
+                    tmp_path / f"agent{i}.log") for i in range(2)]
+    conf = ZenohConfig(listen=["tcp/127.0.0.1:0"], connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)
+    with running(sim, *agents):
+        bus = Bus(zenoh_config(conf))
+        try:
+            for key in (keys.robot(swarm, 1, "state"), keys.robot(swarm, 1, "scan"), keys.robot(swarm, 0, "telemetry")):
+                bus.subscribe(key)
+            scans: dict[int, Scan] = {}
+            states: dict[int, State] = {}
+            telemetry: list[Telemetry] = []
+
+            def file(item) -> None:
+                if item.key.endswith("/scan"):
+                    s = Scan.from_bytes(item.payload)
+                    scans[s.tick] = s
+                elif item.key.endswith("/state"):
+                    st = State.from_bytes(item.payload)
+                    states[st.tick] = st
+                else:
+                    telemetry.append(Telemetry.from_bytes(item.payload))
+
+            def collect() -> None:
+                while not bus.inbox.empty():
+                    try:
+                        file(bus.inbox.get())
+                    except DecodeError:
+                        pass  # our own garbage, heard back
+
+            def matched() -> bool:
+                collect()
+                return bool(set(scans) & set(states)) and bool(telemetry)
+
+            wait_for(matched, 60, "a state and the scan it was built from")
+            tick = max(set(scans) & set(states))
+            scan = scans[tick]
+            built = VisibleRegion.from_scan(scan.ranges_m, scan.angles_rad, scan.max_range_m, 150.0,
+                                            drop=scan.robot_hit).to_bytes()
+            assert states[tick].region == built
+            # Garbage on every key robot 0 listens to.
+            nan_est = msgpack.packb({"v": 1, "kind": "est", "robot_id": 1, "epoch": 0, "round": 0, "x": math.nan,
+                                     "table": []})
+            garbage = [
+                (keys.robot(swarm, 0, "scan"), b"\xc1junk"),
+                (keys.robot(swarm, 0, "odom"), msgpack.packb({"v": 1, "kind": "odom"})),
+                (keys.robot(swarm, 0, "goal"), b'{"x": "north"}'),
+                (keys.robot(swarm, 1, "state"), msgpack.packb({"v": 1, "kind": "state", "robot_id": 1})),
+                (keys.robot(swarm, 1, "est"), nan_est),
+                (keys.sim(swarm, "links"), msgpack.packb({"v": 9, "kind": "links"})),
+            ]
+            for key, payload in garbage:
+                bus.put(key, payload)
+            bus.declare_token(f"realm/{swarm}/alive/xyz")
+
+            def counted() -> bool:
+                collect()
+                return bool(telemetry) and telemetry[-1].invalid_messages >= len(garbage) + 1
+
+            wait_for(counted, 30, "robot 0 to count every bad message")
+            assert all(a.poll() is None for a in agents)
+            before = telemetry[-1].tick
+            wait_for(lambda: (collect() or True) and telemetry[-1].tick > before + 5, 30, "robot 0 to keep ticking")
+        finally:
+            bus.close()
