@@ -9,6 +9,7 @@ puts (JSON or msgpack) or as queries that get an answer.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import queue
 import threading
@@ -181,11 +182,14 @@ class AgentRunner:
         assert scan is not None and odom is not None
         tick = scan.tick
         self.pending.scan = None
+        # Compute time of the tick, waits for the neighbours excluded (telemetry step_ms).
+        busy = time.perf_counter()
         self.node.on_odom(odom)
         self.node.on_scan(scan)
         state = self.node.state_msg()
         if state is not None:
             self.bus.put(keys.robot(self.swarm, self.me, "state"), state.to_bytes())
+        compute = time.perf_counter() - busy
         # A peer that misses one exchange of this tick is not waited for again until the next.
         silent: set[int] = set()
         expected = self._expected_peers()
@@ -193,21 +197,29 @@ class AgentRunner:
             j in self.pending.states and self.pending.states[j].tick >= tick for j in expected
         ), stop)
         silent |= {j for j in expected if j not in self.pending.states or self.pending.states[j].tick < tick}
+        busy = time.perf_counter()
         self.node.prepare_edges()
+        compute += time.perf_counter() - busy
         rounds = self.node.est_rounds
         for r in range(rounds):
             index = tick * rounds + r
+            busy = time.perf_counter()
             self.bus.put(keys.robot(self.swarm, self.me, "est"), self.node.est_msg(index).to_bytes())
+            compute += time.perf_counter() - busy
             waiting = self._expected_peers() - silent
             self._wait(partial(self._have_round, index, waiting), stop)
             silent |= {j for j in waiting if (j, index) not in self.pending.est}
+            busy = time.perf_counter()
             self.node.est_inbox = {j: e.vars for (j, rr), e in self.pending.est.items() if rr == index}
             self.node.est_round()
             self.pending.est = {k: v for k, v in self.pending.est.items() if k[1] > index}
+            compute += time.perf_counter() - busy
+        busy = time.perf_counter()
         cmd, tel = self.node.command()
         self.bus.put(keys.robot(self.swarm, self.me, "cmd_vel"), cmd.to_bytes())
+        compute += time.perf_counter() - busy
         sent = sum(self.bus.sent_bytes.values())
-        tel = type(tel)(**{**tel.__dict__, "bytes_sent": int(sent)})
+        tel = dataclasses.replace(tel, bytes_sent=int(sent), step_ms=compute * 1e3)
         self.bus.put(keys.robot(self.swarm, self.me, "telemetry"), tel.to_bytes())
 
     def run(self, stop: threading.Event) -> None:

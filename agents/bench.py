@@ -1,0 +1,76 @@
+"""Agent benchmark: one robot's control step with 6 neighbours, (de)serialisation included."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from agents.harness import InProcessTeam
+from realm_swarm.config import load_config
+from realm_swarm.messages import Odom, Scan
+from realm_swarm.robot_messages import Est, State
+from sim_server.sim import load_world
+
+TARGET_P99_MS = 5.0
+
+
+def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, int, int]:
+    """Times [ms] of robot 0's step in a team of 7 in one room (6 neighbours); also state and scan sizes."""
+    starts = "[[3.0, 5.0], [4.2, 5.0], [1.8, 5.0], [3.0, 6.2], [3.0, 3.8], [4.2, 6.2], [1.8, 3.8]]"
+    cfg = load_config(None, ["robots.count=7", f"robots.starts={starts}", "agent.k_c=0.0"])
+    team = InProcessTeam(cfg, load_world(cfg))
+    for _ in range(5):
+        team.step()
+    node = team.nodes[0]
+    times = []
+    state_size = scan_size = 0
+    for _ in range(ticks):
+        obs = team.sim.sense()
+        lidar = team.sim.lidar
+        scan = Scan(0, obs.tick, obs.t_s, float(lidar.angles[0]), 2 * np.pi / lidar.beams, lidar.max_range_m,
+                    obs.scans.ranges_m[0], obs.scans.robot_hit[0]).to_bytes()
+        x0, y0 = (float(v) for v in obs.positions[0])
+        odom = Odom(0, obs.tick, obs.t_s, x0, y0, 0.0).to_bytes()
+        # Neighbours' messages as they would arrive this tick (built outside the timed part).
+        others = team.nodes[1:]
+        for n in others:
+            x, y = obs.positions[n.robot_id]
+            n.on_odom(Odom(n.robot_id, obs.tick, obs.t_s, float(x), float(y), 0.0))
+            n.on_scan(Scan(n.robot_id, obs.tick, obs.t_s, float(lidar.angles[0]), 2 * np.pi / lidar.beams,
+                           lidar.max_range_m, obs.scans.ranges_m[n.robot_id], obs.scans.robot_hit[n.robot_id]))
+        states = [s.to_bytes() for s in (n.state_msg() for n in others) if s is not None]
+        rounds = node.est_rounds
+        est_in = [[n.est_msg(obs.tick * rounds + r).to_bytes() for n in others] for r in range(rounds)]
+        start = time.perf_counter()
+        node.on_odom(Odom.from_bytes(odom))
+        node.on_scan(Scan.from_bytes(scan))
+        mine = node.state_msg()
+        assert mine is not None
+        state_size, scan_size = len(mine.to_bytes()), len(scan)
+        for payload in states:
+            node.on_state(State.from_bytes(payload))
+        node.prepare_edges()
+        for r in range(rounds):
+            node.est_msg(obs.tick * rounds + r).to_bytes()
+            for payload in est_in[r]:
+                node.on_est(Est.from_bytes(payload))
+            node.est_round()
+        cmd, tel = node.command()
+        cmd.to_bytes()
+        tel.to_bytes()
+        times.append((time.perf_counter() - start) * 1e3)
+        team.sim.advance(np.zeros((7, 2)), np.zeros(7))
+    return np.array(times), state_size, scan_size
+
+
+def run(print_fn: Callable[[str], None] = print) -> dict[str, float]:
+    """Print the control-step table."""
+    times, state_size, scan_size = control_step_ms()
+    p50, p99 = float(np.percentile(times, 50)), float(np.percentile(times, 99))
+    verdict = "met" if p99 <= TARGET_P99_MS else "MISSED"
+    print_fn(f"{'agent control step, 6 neighbours, 14 estimator rounds':<56} p50 {p50:6.2f} ms  p99 {p99:6.2f} ms"
+             f"  target p99 <= {TARGET_P99_MS:.0f} ms: {verdict}")
+    print_fn(f"{'state message (pose + flipped hull) vs raw scan':<56} {state_size} B vs {scan_size} B")
+    return {"control_step_p50_ms": p50, "control_step_p99_ms": p99, "state_bytes": state_size, "scan_bytes": scan_size}
