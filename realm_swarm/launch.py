@@ -29,6 +29,15 @@ def free_loopback_port() -> int:
         return int(s.getsockname()[1])
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time [s] of a live process (Linux /proc), None if unavailable."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _stop(proc: subprocess.Popen[bytes], name: str) -> None:
     if proc.poll() is not None:
         return
@@ -77,6 +86,7 @@ def main(
         for i in range(cfg.robots.count)
     }
     log.info("launched sim (pid %d) and %d robots; run directory %s", sim.pid, len(agents), out)
+    started = time.monotonic()
     reported: set[int] = set()
     try:
         while sim.poll() is None:
@@ -89,6 +99,8 @@ def main(
                     reported.add(i)
                     log.warning("robot %d exited with code %s (see logs/agent%d.out)", i, proc.returncode, i)
     finally:
+        elapsed = time.monotonic() - started
+        cpu = {i: cpu_seconds(p.pid) for i, p in agents.items()}
         _stop(sim, "sim")
         for i, proc in agents.items():
             _stop(proc, f"robot {i}")
@@ -100,12 +112,12 @@ def main(
         return 1
     summary = json.loads(summary_path.read_text())
     summary["robot_exit_codes"] = {str(i): p.returncode for i, p in agents.items()}
-    summary["wall_time_s"] = round(time.monotonic() - _START, 3)
+    summary["wall_time_s"] = round(elapsed, 3)
+    known = [c for c in cpu.values() if c is not None]
+    summary["robot_cpu_fraction_mean"] = round(sum(known) / len(known) / elapsed, 4) if known and elapsed else None
     summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     if summary.get("status") != "completed":
         log.error("run %s: %s", summary.get("status"), summary.get("error"))
         return sim.returncode or 1
     return 0
 
-
-_START = time.monotonic()
