@@ -224,8 +224,8 @@ class AgentNode:
 
     @property
     def est_rounds(self) -> int:
-        """Estimator rounds per control tick."""
-        return self.cfg.agent.est_rounds or 2 * max(len(self.alive), 2)
+        """Estimator rounds per control tick (default: one flooding period, n rounds)."""
+        return self.cfg.agent.est_rounds or max(len(self.alive), 2)
 
     def command(self) -> tuple[CmdVel, Telemetry]:
         """The velocity for this tick and the telemetry that explains it."""

@@ -30,6 +30,11 @@ def _bench(args: argparse.Namespace) -> int:
 
         print()
         agent_bench.run()
+    if args.only in (None, "team"):
+        from agents import bench_team
+
+        print()
+        bench_team.run()
     if args.only in (None, "sim"):
         from sim_server import bench as sim_bench
 
@@ -171,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"realm-swarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="time the math core and the simulator against baselines; print a table")
-    bench.add_argument("--only", choices=("core", "agent", "sim"), help="run one part only")
+    bench.add_argument("--only", choices=("core", "agent", "team", "sim"), help="run one part only")
     bench.set_defaults(func=_bench)
     sim = sub.add_parser("sim", help="run the simulator process (world, lidar, physics, truth) over Zenoh")
     sim.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")

@@ -200,7 +200,7 @@ class AgentConfig:
     lambda2_min: float = 0.05
     goal_tolerance_m: float = 0.3
     est_rounds: int = 0
-    """Estimator rounds per control tick; 0 = 2 x team size."""
+    """Estimator rounds per control tick; 0 = team size (one flooding period per tick)."""
     goals: list[GoalEntry] = field(default_factory=list)
     """Goal sequence of the scenario (``[[agent.goals]]`` tables), queued in order per robot."""
 

@@ -68,6 +68,7 @@ class SimRunner:
         self.stats = SimStats()
         self.summary = Summary(cfg.robots.count, cfg.run.dt_s)
         self.reports = AgentReports(cfg.robots.count, cfg.run.dt_s)
+        self._pending_record: tuple[Observation, int] | None = None
         bus.subscribe(keys.robots_all(self.swarm, "cmd_vel"))
         bus.subscribe(keys.robots_all(self.swarm, "telemetry"))
         bus.subscribe_liveliness(keys.alive_all(self.swarm))
@@ -240,6 +241,7 @@ class SimRunner:
         progress_every = max((max_ticks or 0) // 10, 1)
         while max_ticks is None or self.sim.tick < max_ticks:
             if stop.is_set():
+                self.flush_record()
                 return "interrupted"
             t0 = time.perf_counter()
             self._drain(0.0)
@@ -259,16 +261,34 @@ class SimRunner:
                 while (left := deadline - time.monotonic()) > 0 and not stop.is_set():
                     self._drain(left)
             v, w = self.commands(obs.tick)
-            agent_fields = self.reports.record(obs.tick, obs.truth)
-            if self.rundir is not None:
-                self.rundir.write_tick({**tick_record(obs, self.sim.counters.collisions), **agent_fields})
+            # Lockstep has every report of this tick by now; in real time a report may still
+            # be on its way, so a tick's record is written one tick late.
+            self._record_later(obs)
+            if self.cfg.run.lockstep:
+                self.flush_record()
             self.sim.advance(v, w)
             if max_ticks and self.sim.tick % progress_every == 0:
                 log.info(
                     "tick %d/%d  t=%.1fs  coverage=%.2f  lambda2=%.3f  connected=%s",
                     self.sim.tick, max_ticks, self.sim.t_s, obs.coverage, obs.truth.lambda2, obs.truth.connected,
                 )
+        self.flush_record()
         return "completed"
+
+    def _record_later(self, obs: Observation) -> None:
+        self.flush_record()
+        self._pending_record = (obs, self.sim.counters.collisions)
+
+    def flush_record(self) -> None:
+        """Write the held-back tick record, if any."""
+        held = self._pending_record
+        self._pending_record = None
+        if held is None:
+            return
+        obs, collisions = held
+        agent_fields = self.reports.record(obs.tick, obs.truth)
+        if self.rundir is not None:
+            self.rundir.write_tick({**tick_record(obs, collisions), **agent_fields})
 
     def summary_dict(self, status: str, error: str | None) -> dict[str, object]:
         """summary.json contents."""
