@@ -64,6 +64,7 @@ class SimRunner:
         self.swarm = cfg.run.swarm
         self.alive: set[int] = set()
         self.tokens: Counter[int] = Counter()
+        self.lost: list[dict[str, float | int]] = []
         self.cmds: dict[int, _Cmd] = {}
         self.stats = SimStats()
         self.summary = Summary(cfg.robots.count, cfg.run.dt_s)
@@ -134,8 +135,9 @@ class SimRunner:
         if self.tokens[rid] > 0:
             self.alive.add(rid)
         elif rid in self.alive:
-            log.warning("robot %d is gone (liveliness token lost)", rid)
+            log.warning("robot %d is gone (liveliness token lost) at t=%.1fs", rid, self.sim.t_s)
             self.alive.discard(rid)
+            self.lost.append({"robot": rid, "t_s": round(self.sim.t_s, 9), "tick": self.sim.tick})
 
     def _drain(self, timeout_s: float) -> None:
         try:
@@ -299,6 +301,7 @@ class SimRunner:
             collisions=self.sim.counters.collisions,
             invalid_messages=self.stats.invalid_messages + agent["agent_invalid_messages"],
             sim_invalid_messages=self.stats.invalid_messages,
+            robots_lost=self.lost,
             missed_ticks=self.stats.missed_ticks + self.stats.overruns,
             speed_clipped=self.sim.counters.speed_clipped,
             sim_tick_ms_p50=float(np.percentile(ticks_ms, 50)),

@@ -148,6 +148,7 @@ def test_realm_launch_runs_a_scenario_and_a_sigkilled_robot_is_dropped_by_the_ot
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["ticks"] == 60
     assert summary["robot_exit_codes"]["2"] == -9
+    assert [entry["robot"] for entry in summary["robots_lost"]] == [2]
     assert summary["goals_total"] == 1
     assert "connected_fraction" in text and "run directory" in text
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
