@@ -16,7 +16,7 @@ from sim_server.sim import load_world
 TARGET_P99_MS = 5.0
 
 
-def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, int, int]:
+def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, int, int, int]:
     """Times [ms] of robot 0's step in a team of 7 in one room (6 neighbours); also state and scan sizes."""
     starts = "[[3.0, 5.0], [4.2, 5.0], [1.8, 5.0], [3.0, 6.2], [3.0, 3.8], [4.2, 6.2], [1.8, 3.8]]"
     cfg = load_config(None, ["robots.count=7", f"robots.starts={starts}", "agent.k_c=0.0"])
@@ -62,15 +62,16 @@ def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, int, int]:
         tel.to_bytes()
         times.append((time.perf_counter() - start) * 1e3)
         team.sim.advance(np.zeros((7, 2)), np.zeros(7))
-    return np.array(times), state_size, scan_size
+    return np.array(times), state_size, scan_size, node.est_rounds
 
 
 def run(print_fn: Callable[[str], None] = print) -> dict[str, float]:
     """Print the control-step table."""
-    times, state_size, scan_size = control_step_ms()
+    times, state_size, scan_size, rounds = control_step_ms()
     p50, p99 = float(np.percentile(times, 50)), float(np.percentile(times, 99))
     verdict = "met" if p99 <= TARGET_P99_MS else "MISSED"
-    print_fn(f"{'agent control step, 6 neighbours, 14 estimator rounds':<56} p50 {p50:6.2f} ms  p99 {p99:6.2f} ms"
+    label = f"agent control step, 6 neighbours, {rounds} estimator rounds"
+    print_fn(f"{label:<56} p50 {p50:6.2f} ms  p99 {p99:6.2f} ms"
              f"  target p99 <= {TARGET_P99_MS:.0f} ms: {verdict}")
     print_fn(f"{'state message (pose + flipped hull) vs raw scan':<56} {state_size} B vs {scan_size} B")
     return {"control_step_p50_ms": p50, "control_step_p99_ms": p99, "state_bytes": state_size, "scan_bytes": scan_size}
