@@ -16,7 +16,7 @@ import numpy as np
 
 from realm_swarm.config import load_config
 from sim_server import polygons
-from sim_server.gridcast import cast_grid_reference
+from sim_server.gridcast import cast_grid, cast_grid_reference
 from sim_server.sim import Simulator, load_world
 from sim_server.world import GridWorld, PolygonWorld
 
@@ -71,4 +71,17 @@ def run(print_fn: Callable[[str], None] = print, reference: bool = True) -> dict
             ratio = ref / ours if reference else float("nan")
             print_fn(f"{label:<44} {count:>6} {ours:10.2f} {ref:10.1f} {ratio:6.1f}x  {target}")
             results[f"{label}/{count}"] = ours
+    if WILLOW.exists():
+        cfg = load_config(None, [f'world.map="{WILLOW}"', "robots.count=16"])
+        sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
+        world = sim.world
+        assert isinstance(world, GridWorld)
+        angles = sim.lidar.angles
+        dirs = np.tile(np.stack((np.cos(angles), np.sin(angles)), axis=-1), (16, 1))
+        origins = np.repeat(sim.positions, angles.size, axis=0)
+        caps = np.full(origins.shape[0], cfg.lidar.max_range_m)
+        compiled = _median_ms(partial(world.cast, sim.positions, dirs.reshape(16, -1, 2), cfg.lidar.max_range_m), 15)
+        vectorised = _median_ms(partial(cast_grid, world.index, origins, dirs, caps), 15)
+        print_fn(f"{'Willow, 16 x 360 rays only: compiled walk':<44} {'':>6} {compiled:10.2f} {vectorised:10.1f} "
+                 f"{vectorised / compiled:6.1f}x  (ref = vectorised numpy caster)")
     return results

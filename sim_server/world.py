@@ -16,7 +16,8 @@ import numpy as np
 from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray, Points
 from realm_swarm.validate import finite_array
 from sim_server import polygons
-from sim_server.gridcast import GridIndex, cast_grid
+from sim_server.gridcast import GridIndex
+from sim_server.gridcast_jit import cast_cells
 
 
 class World(ABC):
@@ -165,8 +166,15 @@ class GridWorld(World):
         """See ``World.cast``."""
         n, b = dirs.shape[:2]
         rep = np.repeat(origins, b, axis=0)
-        flat = cast_grid(self.index, rep, dirs.reshape(-1, 2), np.full(n * b, float(max_range)))
+        flat = self._cast(rep, dirs.reshape(-1, 2), np.full(n * b, float(max_range)))
         return flat.reshape(n, b)
+
+    def _cast(self, origins: Points, dirs: Points, caps_m: FloatArray) -> FloatArray:
+        """Compiled per-ray walk (``gridcast_jit``); distances [m]."""
+        res = self.index.resolution_m
+        cells = cast_cells(self.index.blocked, self.index.clear, self.index.to_cells(origins), dirs, caps_m / res)
+        out: FloatArray = cells * res
+        return out
 
     def segment_clear(self, p: Points, q: Points) -> BoolArray:
         """See ``World.segment_clear``: a supercover walk from p to q with diagonal gaps closed."""
@@ -176,7 +184,7 @@ class GridWorld(World):
         dirs = np.where(length[:, None] > 0, delta / safe[:, None], np.array([1.0, 0.0]))
         # Cast a hair past q so an obstacle square touching q itself counts (closed squares).
         cap = length + 1e-9
-        hit = cast_grid(self.index, p, dirs, cap)
+        hit = self._cast(p, dirs, cap)
         clear: BoolArray = (hit >= cap) & self.free_mask(p) & self.free_mask(q)
         return clear
 

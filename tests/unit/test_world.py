@@ -314,3 +314,15 @@ def test_zero_length_segments_are_clear_in_free_space_without_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert world.segment_clear(p, p).all()
+
+
+def test_compiled_and_vectorised_grid_casters_agree(clutter_grid):
+    from sim_server.gridcast import cast_grid
+
+    rng = np.random.default_rng(8)
+    origins = free_points(clutter_grid, rng, 8)
+    angles = rng.uniform(-np.pi, np.pi, (8, 90))
+    dirs = np.stack((np.cos(angles), np.sin(angles)), axis=-1)
+    compiled = clutter_grid.cast(origins, dirs, 6.0)
+    vectorised = cast_grid(clutter_grid.index, np.repeat(origins, 90, axis=0), dirs.reshape(-1, 2), np.full(720, 6.0))
+    np.testing.assert_allclose(compiled.reshape(-1), vectorised, atol=1e-9)
