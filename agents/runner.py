@@ -148,15 +148,7 @@ class AgentRunner:
                 q.reply.put(self.goal_verdict(q.payload))
             except queue.Empty:
                 break
-        try:
-            self.handle(self.bus.inbox.get(timeout=max(timeout_s, 0.0)))
-        except queue.Empty:
-            return
-        while True:
-            try:
-                self.handle(self.bus.inbox.get_nowait())
-            except queue.Empty:
-                return
+        self.bus.drain(self.handle, timeout_s)
 
     def _expected_peers(self) -> set[int]:
         peers = {j for j in self.node.alive if j != self.me}

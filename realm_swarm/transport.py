@@ -11,6 +11,7 @@ import logging
 import queue
 import threading
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,6 +59,18 @@ class Bus:
         self.sent_bytes: Counter[str] = Counter()
         self.recv_msgs: Counter[str] = Counter()
         self.recv_bytes: Counter[str] = Counter()
+
+    def drain(self, handle: Callable[[Inbound], None], timeout_s: float) -> None:
+        """Pass every queued sample to ``handle``, waiting up to ``timeout_s`` for the first one."""
+        try:
+            handle(self.inbox.get(timeout=max(timeout_s, 0.0)))
+        except queue.Empty:
+            return
+        while True:
+            try:
+                handle(self.inbox.get_nowait())
+            except queue.Empty:
+                return
 
     def put(self, key: str, payload: bytes) -> None:
         """Publish ``payload`` on ``key`` (publisher declared on first use)."""

@@ -8,7 +8,6 @@ when the period ends) -> physics. Bad input is counted and logged, never fatal.
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections import Counter
@@ -140,15 +139,7 @@ class SimRunner:
             self.lost.append({"robot": rid, "t_s": round(self.sim.t_s, 9), "tick": self.sim.tick})
 
     def _drain(self, timeout_s: float) -> None:
-        try:
-            self.handle(self.bus.inbox.get(timeout=max(timeout_s, 0.0)))
-        except queue.Empty:
-            return
-        while True:
-            try:
-                self.handle(self.bus.inbox.get_nowait())
-            except queue.Empty:
-                return
+        self.bus.drain(self.handle, timeout_s)
 
     # ---- output ------------------------------------------------------------------------
     def publish(self, obs: Observation, robots: list[int] | None = None) -> None:
