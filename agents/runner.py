@@ -151,10 +151,15 @@ class AgentRunner:
         self.bus.drain(self.handle, timeout_s)
 
     def _expected_peers(self) -> set[int]:
+        """Who to wait for: linked peers (simulated radio), else peers heard from recently.
+
+        Without the sim's radio table a robot cannot know who is in range, so it waits only
+        for robots whose state reached it within ``agent.stale_s``; others never stall it.
+        """
         peers = {j for j in self.node.alive if j != self.me}
         if self.cfg.radio.filter:
-            peers = {j for j in peers if self.node.radio.linked(j)}
-        return peers
+            return {j for j in peers if self.node.radio.linked(j)}
+        return peers & set(self.node.fresh_peers())
 
     def _wait(self, done: Callable[[], bool], stop: threading.Event) -> bool:
         deadline = time.monotonic() + WAIT_S
