@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import queue
 import threading
 import time
@@ -252,5 +253,7 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None) -> int
         log.error("robot %d failed: %s", robot_id, exc)
         return 1
     finally:
-        if bus is not None:
-            bus.close()
+        if bus is not None and not bus.close_within(3.0):
+            log.error("robot %d: closing the Zenoh session hung for 3 s; exiting without it", robot_id)
+            logging.shutdown()
+            os._exit(0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import logging
 import signal
@@ -72,6 +73,8 @@ def _stop_on_signals() -> threading.Event:
 
     def handler(signum: int, _frame: FrameType | None) -> None:
         logging.getLogger("realm").info("signal %d: stopping", signum)
+        # If shutdown hangs (e.g. inside a Zenoh close), leave the threads' stacks in the log.
+        faulthandler.dump_traceback_later(4.0, exit=False)
         stop.set()
 
     signal.signal(signal.SIGINT, handler)

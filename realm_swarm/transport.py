@@ -116,3 +116,14 @@ class Bus:
             except Exception as exc:
                 log.debug("publisher undeclare failed: %s", exc)
         self.session.close()  # type: ignore[no-untyped-call]
+
+    def close_within(self, timeout_s: float = 3.0) -> bool:
+        """``close`` on a helper thread; False if it has not finished after ``timeout_s``.
+
+        A robot process must end when told to: if the middleware's close hangs, the caller
+        logs it and exits hard instead of lingering until SIGKILL.
+        """
+        worker = threading.Thread(target=self.close, name="zenoh-close", daemon=True)
+        worker.start()
+        worker.join(timeout_s)
+        return not worker.is_alive()

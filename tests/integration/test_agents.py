@@ -30,7 +30,9 @@ def run_team(tmp, count: int, duration: float, extra: list[str]) -> list[dict]:
         wait_for(lambda: sim.poll() is not None, 240, "the lockstep run to finish")
         assert all(a.poll() is None for a in agents), "an agent died during the run"
     assert sim.returncode == 0, (tmp / "sim.log").read_text()[-3000:]
-    assert all(a.returncode == 0 for a in agents), "an agent did not stop cleanly on SIGINT"
+    codes = [a.returncode for a in agents]
+    logs = {i: (tmp / f"agent{i}.log").read_text()[-600:] for i, c in enumerate(codes) if c != 0}
+    assert all(c == 0 for c in codes), f"agents did not stop cleanly on SIGINT: {codes} {logs}"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["missed_ticks"] == 0 and summary["invalid_messages"] == 0, (tmp / "sim.log").read_text()[-2000:]
     return [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
