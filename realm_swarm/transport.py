@@ -10,6 +10,7 @@ import json
 import logging
 import queue
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -60,13 +61,18 @@ class Bus:
         self.recv_msgs: Counter[str] = Counter()
         self.recv_bytes: Counter[str] = Counter()
 
-    def drain(self, handle: Callable[[Inbound], None], timeout_s: float) -> None:
-        """Pass every queued sample to ``handle``, waiting up to ``timeout_s`` for the first one."""
+    def drain(self, handle: Callable[[Inbound], None], timeout_s: float, budget_s: float = 0.05) -> None:
+        """Pass queued samples to ``handle``, waiting up to ``timeout_s`` for the first one.
+
+        Returns when the queue is empty or after ``budget_s`` of handling, so a flood of
+        messages can never keep the caller from checking its stop flag.
+        """
         try:
             handle(self.inbox.get(timeout=max(timeout_s, 0.0)))
         except queue.Empty:
             return
-        while True:
+        end = time.monotonic() + budget_s
+        while time.monotonic() < end:
             try:
                 handle(self.inbox.get_nowait())
             except queue.Empty:
