@@ -16,6 +16,7 @@ from realm_swarm.wire import (
     DecodeError,
     bits_bytes,
     f32_bytes,
+    field_map,
     get_bits,
     get_bool,
     get_f32_array,
@@ -110,7 +111,7 @@ class Odom:
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        return pack(self.KIND, _fields(self))
+        return pack(self.KIND, field_map(self))
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> Odom:
@@ -142,7 +143,7 @@ class CmdVel:
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        return pack(self.KIND, _fields(self))
+        return pack(self.KIND, field_map(self))
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> CmdVel:
@@ -170,7 +171,7 @@ class Clock:
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        return pack(self.KIND, _fields(self))
+        return pack(self.KIND, field_map(self))
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> Clock:
@@ -298,7 +299,3 @@ class TruthMsg:
             get_float(k, d, "coverage", 0.0, 1.0),
             get_int(k, d, "collisions", 0),
         )
-
-
-def _fields(msg: Any) -> dict[str, Any]:
-    return {name: getattr(msg, name) for name in msg.__dataclass_fields__}

@@ -15,7 +15,7 @@ from typing import Any, ClassVar, Literal
 from realm_swarm.estimator import EstimatorVars, Terms
 from realm_swarm.messages import MAX_ROBOTS, MAX_TICK
 from realm_swarm.visibility import VisibleRegion
-from realm_swarm.wire import DecodeError, get_bool, get_float, get_int, get_str, pack, unpack
+from realm_swarm.wire import DecodeError, field_map, get_bool, get_float, get_int, get_str, pack, unpack
 
 Role = Literal["leader", "follower"]
 MAX_REGION_BYTES = 256 * 1024
@@ -44,7 +44,7 @@ class State:
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        return pack(self.KIND, {name: getattr(self, name) for name in self.__dataclass_fields__})
+        return pack(self.KIND, field_map(self))
 
     def visible_region(self) -> VisibleRegion:
         """Decode the region (raises ``DecodeError`` if it is malformed)."""
@@ -200,7 +200,7 @@ class Telemetry:
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        body: dict[str, Any] = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        body: dict[str, Any] = field_map(self)
         body["row"] = {str(j): float(a) for j, a in self.row.items()}
         body["beta"] = {str(j): float(b) for j, b in self.beta.items()}
         return pack(self.KIND, body)

@@ -115,6 +115,11 @@ def get_bits(kind: str, data: dict[str, Any], key: str, count: int) -> np.ndarra
     return bits
 
 
+def field_map(msg: Any) -> dict[str, Any]:
+    """A dataclass message's fields by name (ClassVars excluded), for ``pack``."""
+    return {name: getattr(msg, name) for name in msg.__dataclass_fields__}
+
+
 def f32_bytes(values: Any) -> bytes:
     """Encode values as float32 little-endian bytes."""
     return np.asarray(values, dtype="<f4").tobytes()

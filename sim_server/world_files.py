@@ -16,12 +16,12 @@ Unknown keys are errors. A map's unknown cells and everything outside its image 
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from realm_swarm.config import read_toml_file
 from sim_server.builtin_worlds import BuiltinWorld
 from sim_server.mapfile import load_map_yaml
 from sim_server.world import GridWorld, Polygon, PolygonWorld, World, rectangle
@@ -34,12 +34,7 @@ class WorldFileError(ValueError):
 def load_polygon_toml(path: str | Path) -> BuiltinWorld:
     """Load a polygon world from TOML (see the module docstring for the format)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise WorldFileError(f"{path}: cannot read world file ({exc.strerror or exc})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise WorldFileError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml_file(path, "world file", WorldFileError)
     unknown = set(data) - {"name", "bounds", "start", "obstacle"}
     if unknown:
         raise WorldFileError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: name, bounds, start, obstacle")
