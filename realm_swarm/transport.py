@@ -52,7 +52,9 @@ class Bus:
 
     def __init__(self, conf: zenoh.Config) -> None:
         self.session = zenoh.open(conf)
-        self.inbox: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
+        # queue.Queue, not SimpleQueue: a main thread blocked in SimpleQueue.get(timeout) was
+        # seen to stay blocked for seconds after SIGINT; Queue waits on a Condition instead.
+        self.inbox: queue.Queue[Inbound] = queue.Queue()
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
         self._lock = threading.Lock()
