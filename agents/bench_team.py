@@ -9,32 +9,44 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "office.toml"
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "demo.toml"
+"""The navigation scenario (robot 0 follows goals, the rest keep LoS): the estimator is measured in motion."""
+
+CASES: tuple[tuple[int, str], ...] = ((4, "auto"), (8, "auto"), (16, "auto"), (16, "sync"))
 
 
-def run(print_fn: Callable[[str], None] = print, counts: tuple[int, ...] = (4, 8, 16), sim_s: float = 15.0) -> None:
-    """Launch each team size in real time and print missed ticks, estimator error, CPU and traffic."""
+def run(
+    print_fn: Callable[[str], None] = print, cases: tuple[tuple[int, str], ...] = CASES, sim_s: float = 20.0
+) -> list[dict[str, object]]:
+    """Launch each (team size, exchange) in real time; print missed ticks, estimator error, CPU and traffic."""
     print_fn(
-        f"{'real-time team (office, 10 Hz)':<32} {'N':>3} {'missed ticks':>13} {'l2 err p95':>11} "
-        f"{'CPU/robot':>10} {'B/robot/s':>10} {'step p99 ms':>12}"
+        f"{'real-time team, office, 10 Hz, leader moving':<46} {'N':>3} {'exchange':>9} {'missed ticks':>13} "
+        f"{'late robot-ticks':>16} {'l2 err p50/p95':>15} {'CPU/robot':>10} {'B/robot/s':>10} {'step p99 ms':>12}"
     )
-    for n in counts:
+    out_rows = []
+    for n, exchange in cases:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "run"
             subprocess.run(
                 [sys.executable, "-m", "realm_swarm.cli", "launch", str(CONFIG), "--out", str(out),
-                 "--set", f"robots.count={n}", "--set", f"run.duration_s={sim_s}"],
-                capture_output=True, text=True, timeout=600,
+                 "--set", f"robots.count={n}", "--set", f"run.duration_s={sim_s}", "--set", "run.lockstep=false",
+                 "--set", f'agent.exchange="{exchange}"'],
+                capture_output=True, text=True, timeout=900,
             )
             s = json.loads((out / "summary.json").read_text())
-        err = s.get("lambda2_est_rel_error_p95")
-        missed = f"{s['missed_ticks']}/{s['ticks']}"
-        err_s = f"{err:.2%}" if err is not None else "never trusted"
+        resolved = exchange if exchange != "auto" else ("pipelined" if n > 8 else "sync")
+        p50, p95 = s.get("lambda2_est_rel_error_p50"), s.get("lambda2_est_rel_error_p95")
+        err_s = f"{p50:.1%}/{p95:.1%}" if p50 is not None and p95 is not None else "never trusted"
+        ticks = max(int(s["ticks"]), 1)
+        late = s.get("late_robot_ticks") or 0
         cpu = s.get("robot_cpu_fraction_mean")
         step = s.get("control_step_ms_p99")
-        cpu_f = cpu if cpu is not None else float("nan")
-        step_f = step if step is not None else float("nan")
         print_fn(
-            f"{'launch, no goals':<32} {n:>3} {missed:>13} {err_s:>11} {cpu_f:>10.3f} "
-            f"{s.get('bytes_per_robot_per_s') or 0:>10.0f} {step_f:>12.1f}"
+            f"{'launch ' + s.get('status', '?'):<46} {n:>3} {resolved:>9} {s['missed_ticks']:>6}/{ticks:<6} "
+            f"{late / (ticks * n):>16.2%} {err_s:>15} {cpu if cpu is not None else float('nan'):>10.3f} "
+            f"{s.get('bytes_per_robot_per_s') or 0:>10.0f} {step if step is not None else float('nan'):>12.1f}"
         )
+        out_rows.append({"robots": n, "exchange": resolved, **s})
+    print_fn("(missed ticks: the sim ran late, or some robot's command for the tick was not in by its end;")
+    print_fn(" CPU/robot includes start-up; l2 err: trusted estimates against lambda2 of the agents' own A_ij)")
+    return out_rows

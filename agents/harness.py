@@ -76,6 +76,8 @@ class InProcessTeam:
             scan = Scan(i, obs.tick, obs.t_s, float(lidar.angles[0]), 2 * np.pi / lidar.beams, lidar.max_range_m,
                         obs.scans.ranges_m[i], obs.scans.robot_hit[i])
             node.on_scan(Scan.from_bytes(scan.to_bytes()))
+        if live and live[0].pipelined and not self.centralized:
+            return self._finish_pipelined(obs, live)
         wire = {}
         for n in live:
             s = n.state_msg()
@@ -99,7 +101,9 @@ class InProcessTeam:
             lam, v2 = fiedler(a)
             for n in live:
                 n.exact = (lam, {r: float(v2[index[r]]) for r in ids})
-        rounds = 0 if self.centralized else (live[0].est_rounds if live else 0)
+        # The centralized reference runs the estimator too, only to start when the distributed
+        # team would (its cold start); from then on the exact values replace the estimate.
+        rounds = live[0].est_rounds if live else 0
         for r in range(rounds):
             outs = {n.robot_id: n.est_msg(obs.tick * rounds + r).to_bytes() for n in live}
             for node in live:
@@ -107,6 +111,22 @@ class InProcessTeam:
                     if j != node.robot_id and node.admits(j):
                         node.on_est(Est.from_bytes(payload))
                 node.est_round()
+        return self._command(obs, live)
+
+    def _finish_pipelined(self, obs: Observation, live: list[AgentNode]) -> TickLog:
+        """Pipelined exchange: every node works from the others' previous-tick states, then sends its own."""
+        for node in live:
+            node.prepare_edges()
+            node.pipelined_round()
+        entry = self._command(obs, live)
+        wire = {n.robot_id: s.to_bytes() for n in live if (s := n.state_msg()) is not None}
+        for node in live:
+            for j, payload in wire.items():
+                if j != node.robot_id and node.admits(j):
+                    node.on_state(State.from_bytes(payload))
+        return entry
+
+    def _command(self, obs: Observation, live: list[AgentNode]) -> TickLog:
         tels = []
         v = np.zeros((len(self.nodes), 2))
         for node in live:

@@ -1,11 +1,15 @@
 """One robot's logic, with no middleware: handlers for each input and explicit outputs.
 
-A tick, as the runner drives it:
+A tick, as the runner drives it, in the ``sync`` exchange:
 ``on_links`` / ``on_odom`` / ``on_scan`` (own sensing) -> ``state_msg()`` to the
-neighbours -> ``on_state`` for theirs -> ``prepare_edges(now)`` (A_ij row) ->
-``estimator_rounds`` x (``est_msg()`` out, ``on_est`` in, ``est_round()``) ->
-``command(now)`` -> cmd_vel and telemetry. Messages from peers the radio says are
-unlinked are dropped before any of this sees them.
+neighbours -> ``on_state`` for theirs -> ``prepare_edges()`` (A_ij row) ->
+``est_rounds`` x (``est_msg()`` out, ``on_est`` in, ``est_round()``) ->
+``command()`` -> cmd_vel and telemetry. In the ``pipelined`` exchange nothing waits
+for this tick's neighbour states: ``on_scan`` -> ``prepare_edges()`` with the latest
+states -> ``pipelined_round()`` (the estimator variables rode in the neighbours'
+previous states) -> ``command()`` -> ``state_msg()`` (carrying the variables for the
+next round). Messages from peers the radio says are unlinked are dropped before any
+of this sees them.
 """
 
 from __future__ import annotations
@@ -23,6 +27,16 @@ from realm_swarm.config import Config
 from realm_swarm.connectivity import combine_command, connectivity_velocity, lambda2_gradient
 from realm_swarm.edges import EdgeRow, Neighbour, edge_row
 from realm_swarm.estimator import EstimatorVars, FiedlerEstimator
+from realm_swarm.follow import (
+    GuardParams,
+    Trail,
+    choose_parent,
+    follow_target,
+    guard_step,
+    hop_count,
+    repulsion,
+    segment_clearance,
+)
 from realm_swarm.frames import rot2
 from realm_swarm.messages import CmdVel, Links, Odom, Scan
 from realm_swarm.radio import RadioFilter
@@ -30,6 +44,9 @@ from realm_swarm.robot_messages import Est, Goal, Role, State, Telemetry
 from realm_swarm.visibility import VisibleRegion
 
 log = logging.getLogger("realm.agent")
+
+TREE_CLEARANCE_M = 0.1
+"""realm: a neighbour is in the robot's own line of sight when no scan return is this close to the segment."""
 
 
 @dataclass
@@ -64,6 +81,10 @@ class AgentNode:
         self.nearest_obstacle: Vector | None = None
         self.peers: dict[int, _Peer] = {}
         self.est_inbox: dict[int, EstimatorVars] = {}
+        self.peer_est: dict[tuple[int, int], EstimatorVars] = {}
+        """Pipelined exchange: neighbours' estimator variables by (robot, round)."""
+        self.est_missing = 0
+        """Pipelined rounds in which a fresh neighbour's variables for the round were not in."""
         self.goals: list[_GoalSlot] = []
         self.row: EdgeRow | None = None
         self.row_ids: list[int] = []
@@ -76,6 +97,20 @@ class AgentNode:
         self.goals_total = 0
         self.exact: tuple[float, dict[int, float]] | None = None
         """Centralized reference only: (lambda2, v2 by robot) replacing the estimator's."""
+        # realm controller
+        self.obstacles = np.zeros((0, 2))
+        """Own scan returns [m; world] (robot hits and no-return beams left out)."""
+        self.trail = Trail()
+        self.hops = -1
+        self.parent = -1
+        self.trail_ptr = -1
+        self.started = False
+        """The estimate has been trusted once (the cold start is over)."""
+        self.guard_refusals = 0
+        """Ticks in which the guard cut the wanted step."""
+        self.guard = GuardParams()
+        self.last_guard = ""
+        self._last_parent: State | None = None
 
     # ---- inputs -------------------------------------------------------------------------
     def on_links(self, links: Links) -> None:
@@ -100,6 +135,11 @@ class AgentNode:
             scan.ranges_m, scan.angles_rad, scan.max_range_m, self.cfg.agent.flip_radius_m, drop=scan.robot_hit
         )
         real = keep & (scan.ranges_m < scan.max_range_m)
+        if self.position is not None:
+            world_angle = scan.angles_rad[real] + self.yaw
+            r = scan.ranges_m[real]
+            self.obstacles = self.position + np.column_stack((r * np.cos(world_angle), r * np.sin(world_angle)))
+            self.trail.record(self.position)
         if real.any() and self.position is not None:
             k = int(np.argmin(np.where(real, scan.ranges_m, np.inf)))
             a = scan.angles_rad[k] + self.yaw
@@ -112,6 +152,8 @@ class AgentNode:
         if state.robot_id == self.robot_id or state.robot_id not in self.alive:
             return
         old = self.peers.get(state.robot_id)
+        if state.est is not None and state.est.epoch == self.estimator.epoch:
+            self.peer_est[(state.robot_id, state.est.round)] = state.est
         if old is not None and old.state.tick > state.tick:
             return
         self.peers[state.robot_id] = _Peer(state, state.visible_region(), state.tick)
@@ -150,12 +192,17 @@ class AgentNode:
 
     def on_alive(self, robot_id: int, alive: bool) -> None:
         """Liveliness: a robot appeared or is gone; the estimator restarts for the new team."""
+        if robot_id == self.robot_id and not alive:
+            # Our own token "going" only means we lost our link to the network (e.g. the router).
+            log.warning("robot %d: lost contact with the Zenoh network (own liveliness token gone)", self.robot_id)
+            return
         before = set(self.alive)
         (self.alive.add if alive else self.alive.discard)(robot_id)
         if self.alive != before:
             if not alive:
                 self.peers.pop(robot_id, None)
                 self.est_inbox.pop(robot_id, None)
+                self.peer_est = {k: v for k, v in self.peer_est.items() if k[0] != robot_id}
                 log.warning("robot %d: robot %d is gone; team is now %s", self.robot_id, robot_id, sorted(self.alive))
             self.estimator.restart(len(self.alive), _epoch(self.alive))
 
@@ -179,7 +226,8 @@ class AgentNode:
         return State(
             self.robot_id, max(self.tick, 0), self.t_s, float(self.position[0]), float(self.position[1]), self.yaw,
             self.region.to_bytes(), min(max(gamma, 0.0), 1.0), self.role, self.goal_distance(),
-            self.estimator.lambda2, self.estimator.trusted,
+            self.estimator.lambda2, self.estimator.trusted, self.estimator.vars() if self.pipelined else None,
+            self.hops, self.parent, self.trail.first_seq, self.trail.array().astype("<f4").tobytes(),
         )
 
     def fresh_peers(self) -> dict[int, _Peer]:
@@ -204,6 +252,7 @@ class AgentNode:
         ]
         self.row = edge_row(self.position, rot2(self.yaw), self.region, nbs, self.cfg.edges, self.nearest_obstacle)
         self.row_ids = ids
+        self._weights()  # this tick's row goes out with the estimator variables from now on
 
     def est_msg(self, round_index: int) -> Est:
         """The estimator variables for global round ``round_index`` (= tick x rounds per tick + r).
@@ -214,13 +263,45 @@ class AgentNode:
         self.estimator.round = round_index
         return Est(self.estimator.vars())
 
-    def est_round(self) -> None:
-        """One estimator round from the neighbours' variables received for it."""
+    def _weights(self) -> dict[int, float]:
         weights = {}
         if self.row is not None:
             weights = {j: float(w) for j, w in zip(self.row_ids, self.row.weight, strict=True)}
+        self.estimator.set_row(weights)
+        return weights
+
+    def est_round(self) -> None:
+        """One estimator round from the neighbours' variables received for it."""
+        weights = self._weights()
         linked = {j: v for j, v in self.est_inbox.items() if j in self.fresh_peers() or j in weights}
         self.estimator.update(weights, linked)
+
+    @property
+    def pipelined(self) -> bool:
+        """Whether this robot uses the pipelined exchange (see ``AgentConfig.exchange``)."""
+        mode = self.cfg.agent.exchange
+        if mode == "auto":
+            return not self.cfg.run.lockstep and self.cfg.robots.count > self.cfg.agent.sync_max_team
+        return mode == "pipelined"
+
+    def pipelined_round(self) -> None:
+        """One estimator round, numbered by the tick, from the neighbours' previous-tick states.
+
+        A neighbour's state of tick k - 1 carries its variables for round k; a neighbour
+        whose variables for this round are not in is left out of the round (counted).
+        """
+        r = max(self.tick, 0)
+        self.estimator.round = r
+        weights = self._weights()
+        inbox = {j: v for (j, rr), v in self.peer_est.items() if rr == r}
+        self.est_missing += sum(1 for j in weights if j not in inbox)
+        self.estimator.update(weights, inbox)
+        self.peer_est = {k: v for k, v in self.peer_est.items() if k[1] > r}
+
+    def previous_states_in(self) -> bool:
+        """Pipelined exchange: every fresh neighbour's variables for this tick's round are in."""
+        r = max(self.tick, 0)
+        return all((j, r) in self.peer_est for j in self.fresh_peers())
 
     @property
     def est_rounds(self) -> int:
@@ -237,8 +318,10 @@ class AgentNode:
         self.role = self._elect_role()
         v2_of: Callable[[int], float | None]
         if self.exact is not None:
+            # Centralized reference: exact values wherever the robot's own estimator would
+            # act (its cold start and trust lapses kept), so the two runs differ only in the values.
             lam, v2_all = self.exact
-            trusted, v2_of = True, v2_all.get
+            trusted, v2_of = est.trusted, v2_all.get
             v2_i = v2_all[self.robot_id]
         else:
             lam, trusted, v2_of, v2_i = est.lambda2, est.trusted, est.v2_of, est.v2
@@ -248,9 +331,15 @@ class AgentNode:
                 if all(v is not None for v in v2_j):
                     grad = lambda2_gradient(self.row.gradient, v2_i, np.array(v2_j, dtype=float))
                     u_c = connectivity_velocity(grad, lam, self.cfg.agent.lambda2_min)
-            u_n = self._navigation()
-        k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
-        u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
+            if self.cfg.agent.controller == "paper":
+                u_n = self._navigation()
+        # A robot alone has no line of sight to keep: nothing to wait for.
+        self.started = self.started or trusted or len(self.alive) == 1
+        if self.cfg.agent.controller == "realm":
+            u, u_n = self._realm_command(u_c, trusted)
+        else:
+            k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
+            u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
         self.last_uc, self.last_un = u_c, u_n
         self.step_ms = (time.perf_counter() - start) * 1e3
         cmd = CmdVel(self.robot_id, max(self.tick, 0), float(u[0]), float(u[1]))
@@ -259,9 +348,124 @@ class AgentNode:
         tel = Telemetry(
             self.robot_id, max(self.tick, 0), self.t_s, est.lambda2, float(np.clip(est.v2, -1.0, 1.0)), est.trusted,
             row, beta, float(np.linalg.norm(u_c)), float(np.linalg.norm(u_n)), self.step_ms, self.role,
-            self.invalid_messages, 0, self.goals_reached, self.goals_total,
+            self.invalid_messages, 0, self.goals_reached, self.goals_total, len(self.goals), self.guard_refusals,
         )
         return cmd, tel
+
+    def _realm_command(self, u_c: FloatArray, trusted: bool) -> tuple[FloatArray, FloatArray]:
+        """realm: own goal or the parent's trail, neighbour repulsion, k_c u_c, then the step guard.
+
+        Holds still until the estimate is first trusted; after that a lapse of trust only
+        drops u_c (the guard, built on the robot's own scan, keeps the tree edges meanwhile).
+        Returns (command, navigation part).
+        """
+        zero = np.zeros(2)
+        self._update_tree()
+        if not self.started or self.position is None:
+            return zero, zero
+        a = self.cfg.agent
+        p = self.position
+        peers = self.fresh_peers()
+        if self.goal is not None:
+            u_n = self._navigation() * (a.k_n_leader if self.role == "leader" else 1.0)
+        else:
+            u_n = self._follow(peers) if a.follow else np.zeros(2)
+        others = [np.array([q.state.x_m, q.state.y_m]) for q in peers.values()]
+        u_n = u_n + repulsion(p, others, reach_m=2 * self.cfg.robots.radius_m + 0.5, gain=0.5)
+        u = combine_command(u_c, u_n, a.k_c if trusted else 0.0, 1.0, self.cfg.robots.u_max_mps)
+        kept = [np.array([peers[j].state.x_m, peers[j].state.y_m]) for j in self._kept(peers)]
+        scale, why = 1.0, ""
+        if a.guard:
+            scale, why = guard_step(p, u * self.cfg.run.dt_s, kept, others, self.obstacles,
+                                    self.cfg.robots.radius_m, self.guard)
+        self.last_guard = why if scale < 1.0 else ""
+        if scale < 1.0:
+            self.guard_refusals += 1
+            log.debug("robot %d: step cut to %.3g (%s)", self.robot_id, scale, why)
+        out: FloatArray = u * scale
+        return out, u_n
+
+    def _linked(self) -> dict[int, float]:
+        """Neighbours the robot sees itself, by its own scan, and their distances [m].
+
+        In line of sight: no return of the robot's own scan within ``TREE_CLEARANCE_M`` of
+        the segment to the neighbour's reported position, which is within the guard's keep
+        range. This is the relation the guard maintains, so the tree is built on it (the
+        HPR-based beta_ij is conservative: about 30% of true lines of sight read 0).
+        """
+        if self.position is None:
+            return {}
+        out = {}
+        for j, q in self.fresh_peers().items():
+            other = np.array([q.state.x_m, q.state.y_m])
+            d = float(np.linalg.norm(other - self.position))
+            if 0.0 < d <= self.guard.keep_range_m and segment_clearance(
+                self.obstacles, self.position, other
+            ) >= TREE_CLEARANCE_M:
+                out[j] = d
+        return out
+
+    def _update_tree(self) -> None:
+        linked = self._linked()
+        peers = self.fresh_peers()
+        # Split horizon: a neighbour that follows us cannot be our way to the leader; and no
+        # route is longer than the team (counting to infinity ends as "no route").
+        nh = {j: peers[j].state.hops for j in linked if peers[j].state.parent != self.robot_id}
+        hops = hop_count(self.role == "leader" and self.goal is not None, nh)
+        self.hops = hops if hops < len(self.alive) else -1
+        parent = choose_parent(self.hops, nh, linked)
+        new_parent = -1 if parent is None else parent
+        if new_parent != self.parent:
+            self.trail_ptr = -1  # a new parent's trail: start from its oldest point
+            if new_parent == -1 and self.parent in peers:
+                log.info("robot %d: lost its parent %d; retracing its trail", self.robot_id, self.parent)
+            self.parent = new_parent
+        if self.parent in peers:
+            self._last_parent = peers[self.parent].state
+
+    def _kept(self, peers: dict[int, _Peer]) -> list[int]:
+        """Tree edges this robot guards: to its parent and to every neighbour that follows it."""
+        kept = [j for j, q in peers.items() if q.state.parent == self.robot_id]
+        if self.parent in peers:
+            kept.append(self.parent)
+        return kept
+
+    def _follow(self, peers: dict[int, _Peer]) -> FloatArray:
+        """Toward the oldest visible, reachable point of the parent's trail (standoff kept).
+
+        A robot that lost every route to the leader retraces the last trail it had from
+        its last parent, which leads back toward where the team went.
+        """
+        if self.position is None or self.region is None:
+            return np.zeros(2)
+        if self.parent in peers:
+            st = peers[self.parent].state
+        elif self.hops < 0 and self._last_parent is not None:
+            st = self._last_parent
+        else:
+            return np.zeros(2)
+        trail = st.trail_points()
+        parent = np.array([st.x_m, st.y_m])
+        if trail.shape[0] == 0:
+            return np.zeros(2)
+        rel = trail - self.position
+        body = rel @ rot2(self.yaw)  # world -> body: R^T q, row-wise q R
+        dist = np.linalg.norm(rel, axis=1)
+        visible = np.zeros(trail.shape[0], dtype=bool)
+        ok = dist > 1e-6
+        if ok.any():
+            visible[ok] = np.atleast_1d(self.region.is_visible(body[ok]))
+        clearance = self.cfg.robots.radius_m + self.guard.wall_gap_m
+        pick = follow_target(trail, st.trail_seq, self.trail_ptr, parent, self.position, visible, self.obstacles,
+                             self.cfg.agent.standoff_m, clearance)
+        if pick is None:
+            return np.zeros(2)
+        self.trail_ptr, target = pick
+        delta = target - self.position
+        d = float(np.linalg.norm(delta))
+        speed = min(self.cfg.agent.follow_speed_mps, d / self.cfg.run.dt_s)
+        out: FloatArray = delta / max(d, 1e-9) * speed
+        return out
 
     def _navigation(self) -> FloatArray:
         goal = self.goal

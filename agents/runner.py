@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import os
 import queue
 import threading
@@ -25,8 +26,8 @@ import zenoh
 from agents.node import AgentNode
 from realm_swarm import keys
 from realm_swarm.config import Config
-from realm_swarm.messages import Links, Odom, Scan
-from realm_swarm.robot_messages import Est, Goal, State
+from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan
+from realm_swarm.robot_messages import Est, Goal, State, Telemetry
 from realm_swarm.transport import Bus, Inbound, zenoh_config
 from realm_swarm.wire import DecodeError
 
@@ -34,6 +35,9 @@ log = logging.getLogger("realm.agent")
 
 WAIT_S = 0.5
 """Longest wait [s, wall] for the neighbours' part of one exchange."""
+REAL_TIME_BUDGET = 0.7
+"""Real time, sync exchange: every wait of a tick ends this many control periods after its scan
+arrived, so a late neighbour costs that tick's exactness, never the next tick."""
 
 
 @dataclass
@@ -61,10 +65,14 @@ class AgentRunner:
         self.swarm = cfg.run.swarm
         self.me = node.robot_id
         self.pending = _Pending()
+        self._tick_deadline = math.inf
+        self.sim_lockstep = False
+        """The sim's clock says it runs in lockstep (then waits are not bounded by the tick)."""
         self.queries: queue.SimpleQueue[_Query] = queue.SimpleQueue()
         s = self.swarm
         for key in (keys.robot(s, self.me, "scan"), keys.robot(s, self.me, "odom"), keys.robot(s, self.me, "goal"),
-                    keys.sim(s, "links"), keys.robots_all(s, "state"), keys.robots_all(s, "est")):
+                    keys.sim(s, "links"), keys.sim(s, "clock"), keys.robots_all(s, "state"),
+                    keys.robots_all(s, "est")):
             bus.subscribe(key)
         bus.subscribe_liveliness(keys.alive_all(s))
         self._queryable = bus.session.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
@@ -113,6 +121,9 @@ class AgentRunner:
                 self.node.on_alive(rid, not item.deleted)
             return
         try:
+            if item.key.endswith("/sim/clock"):
+                self.sim_lockstep = Clock.from_bytes(item.payload).lockstep
+                return
             if item.key.endswith("/sim/links"):
                 self.pending.links = Links.from_bytes(item.payload)
                 self.node.on_links(self.pending.links)
@@ -163,7 +174,7 @@ class AgentRunner:
         return peers & set(self.node.fresh_peers())
 
     def _wait(self, done: Callable[[], bool], stop: threading.Event) -> bool:
-        deadline = time.monotonic() + WAIT_S
+        deadline = min(time.monotonic() + WAIT_S, self._tick_deadline)
         while not done():
             left = deadline - time.monotonic()
             if left <= 0 or stop.is_set():
@@ -175,7 +186,48 @@ class AgentRunner:
         return all((j, index) in self.pending.est for j in peers)
 
     def tick(self, stop: threading.Event) -> None:
-        """Run one control tick on the latest scan."""
+        """Run one control tick on the latest scan (the configured exchange)."""
+        if self.node.pipelined:
+            self.tick_pipelined(stop)
+        else:
+            self.tick_sync(stop)
+
+    def tick_pipelined(self, stop: threading.Event) -> None:
+        """One tick without waiting for this tick's neighbour states: one message out per tick.
+
+        Waits at most ``agent.peer_wait_s`` for a linked neighbour's previous-tick state
+        (normally in long before). The state goes out before cmd_vel, so in lockstep it
+        reaches the neighbours before the sim's next scan does.
+        """
+        scan, odom = self.pending.scan, self.pending.odom
+        assert scan is not None and odom is not None
+        self.pending.scan = None
+        busy = time.perf_counter()
+        node = self.node
+        node.on_odom(odom)
+        compute = time.perf_counter() - busy
+        r = max(node.tick, 0)
+        expected = self._expected_peers()
+        deadline = time.monotonic() + self.cfg.agent.peer_wait_s
+        while not all((j, r) in node.peer_est for j in expected) and not stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            self.drain(min(left, 0.01))
+        busy = time.perf_counter()
+        node.on_scan(scan)
+        node.prepare_edges()
+        node.pipelined_round()
+        cmd, tel = node.command()
+        state = node.state_msg()
+        if state is not None:
+            self.bus.put(keys.robot(self.swarm, self.me, "state"), state.to_bytes())
+        self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+
+    def tick_sync(self, stop: threading.Event) -> None:
+        """Run one control tick on the latest scan, waiting for the neighbours' exchanges."""
+        lockstep = self.cfg.run.lockstep or self.sim_lockstep
+        self._tick_deadline = math.inf if lockstep else time.monotonic() + REAL_TIME_BUDGET * self.cfg.run.dt_s
         scan, odom = self.pending.scan, self.pending.odom
         assert scan is not None and odom is not None
         tick = scan.tick
@@ -214,10 +266,13 @@ class AgentRunner:
             compute += time.perf_counter() - busy
         busy = time.perf_counter()
         cmd, tel = self.node.command()
+        self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+
+    def _send_command(self, cmd: CmdVel, tel: Telemetry, compute_s: float) -> None:
+        """cmd_vel, then the telemetry that explains it (with the tick's compute time)."""
         self.bus.put(keys.robot(self.swarm, self.me, "cmd_vel"), cmd.to_bytes())
-        compute += time.perf_counter() - busy
         sent = sum(self.bus.sent_bytes.values())
-        tel = dataclasses.replace(tel, bytes_sent=int(sent), step_ms=compute * 1e3)
+        tel = dataclasses.replace(tel, bytes_sent=int(sent), step_ms=compute_s * 1e3)
         self.bus.put(keys.robot(self.swarm, self.me, "telemetry"), tel.to_bytes())
 
     def run(self, stop: threading.Event) -> None:

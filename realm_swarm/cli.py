@@ -163,6 +163,20 @@ def _launch(args: argparse.Namespace) -> int:
     return code
 
 
+def _eval(args: argparse.Namespace) -> int:
+    from realm_swarm import evaluate
+
+    out = Path(args.out) if args.out else Path("runs") / ("eval-" + time.strftime("%Y%m%d-%H%M%S"))
+    try:
+        table = evaluate.run_suite(Path(args.suite), out, args.variant)
+    except evaluate.SuiteError as exc:
+        print(f"realm eval: {exc}", file=sys.stderr)
+        return 2
+    print(evaluate.markdown(table))
+    print(f"table: {out / 'table.md'} and {out / 'table.csv'}")
+    return 0
+
+
 def format_summary(summary: dict[str, object]) -> str:
     """The summary as a two-column table."""
     width = max(len(k) for k in summary)
@@ -201,6 +215,11 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--out", help="run directory (default runs/<timestamp>)")
     add_common(launch)
     launch.set_defaults(func=_launch)
+    ev = sub.add_parser("eval", help="run scenarios x controller variants x seeds headless; write a table")
+    ev.add_argument("suite", help="suite TOML (see configs/eval/)")
+    ev.add_argument("--out", help="output directory (default runs/eval-<timestamp>)")
+    ev.add_argument("--variant", help="run only this variant (plus the 'alone' baseline)")
+    ev.set_defaults(func=_eval)
     goal = sub.add_parser("goal", help="send a goal to one robot and print its answer")
     goal.add_argument("robot", type=int)
     goal.add_argument("x", type=float, help="[m; world]")

@@ -38,6 +38,10 @@ class RunConfig:
     """Wall time [s] the sim waits for every live robot's answer to a tick before moving on (counted)."""
     start_timeout_s: float = 30.0
     """Wall time [s] a lockstep sim waits for all robots to come alive before it gives up."""
+    stop_when_done: bool = True
+    """End the run as soon as every robot reports its goals reached and held (if any were given)."""
+    wait_for_team: bool = False
+    """Real time too: start the clock only once every robot is alive (``realm launch`` sets it)."""
 
     def __post_init__(self) -> None:
         check_swarm(self.swarm)
@@ -165,10 +169,16 @@ class ZenohConfig:
     """Link lease [ms]: a frozen peer is noticed after about this long (Zenoh's default is 10000)."""
     config_file: str = ""
     """A Zenoh JSON5 config file applied first (TLS, access control); the keys above override it."""
+    launch_topology: Literal["star", "mesh"] = "star"
+    """How ``realm launch`` wires its processes on loopback when the config names no endpoints:
+    ``star`` (each robot a Zenoh client of the sim, which routes: 17 links for 16 robots, about
+    12% less CPU than a mesh at 16 robots here) or ``mesh`` (every process a peer of every other)."""
 
     def __post_init__(self) -> None:
         if not 100 <= self.lease_ms <= 600_000:
             raise ConfigError(f"zenoh.lease_ms: must be in [100, 600000], got {self.lease_ms}")
+        if self.launch_topology not in ("star", "mesh"):
+            raise ConfigError(f"zenoh.launch_topology: must be 'star' or 'mesh', got {self.launch_topology!r}")
 
 
 @dataclass(frozen=True)
@@ -200,7 +210,30 @@ class AgentConfig:
     lambda2_min: float = 0.05
     goal_tolerance_m: float = 0.3
     est_rounds: int = 0
-    """Estimator rounds per control tick; 0 = team size (one flooding period per tick)."""
+    """Estimator rounds per control tick in the ``sync`` exchange; 0 = team size (one flooding period per tick)."""
+    exchange: str = "auto"
+    """How neighbours' data meets each tick: ``sync`` (wait for every linked neighbour's state of
+    this tick, then ``est_rounds`` estimator exchanges: exact, one tick is several round trips),
+    ``pipelined`` (no waits: use each neighbour's state of the previous tick, whose estimator
+    variables ride along; one round per tick, one message per robot per tick, but lambda2 comes
+    a flooding period, n ticks, late) or ``auto`` (sync in lockstep and for real-time teams of up
+    to ``sync_max_team``, pipelined for larger real-time teams)."""
+    sync_max_team: int = 8
+    """``auto`` exchange: the largest real-time team that runs sync (n + 1 exchanges per tick fit
+    in a 10 Hz period for 8 robot processes on 2 cores, not for 16: measured)."""
+    peer_wait_s: float = 0.02
+    """Pipelined exchange: longest wait [s, wall] for a linked neighbour's previous-tick state."""
+    controller: str = "realm"
+    """``realm`` (trail-following followers, a step guard on the tree edges to the leader, plus
+    k_c u_c) or ``paper`` (the printed method: k_c u_c + k_n u_n with role-based k_n)."""
+    standoff_m: float = 1.0
+    """realm: a follower steers to its parent's trail no closer than this to the parent [m]."""
+    follow_speed_mps: float = 0.8
+    """realm: a follower's speed toward its trail point [m/s] (above nav_speed_mps: it catches up)."""
+    guard: bool = True
+    """realm: the step guard on the tree edges (off only for the ablation)."""
+    follow: bool = True
+    """realm: followers steer along their parent's trail (off: only k_c u_c moves them; ablation)."""
     goals: list[GoalEntry] = field(default_factory=list)
     """Goal sequence of the scenario (``[[agent.goals]]`` tables), queued in order per robot."""
 
@@ -209,6 +242,13 @@ class AgentConfig:
             _positive(f"agent.{name}", getattr(self, name))
         _positive("agent.k_c", self.k_c, allow_zero=True)
         _positive("agent.lambda2_min", self.lambda2_min, allow_zero=True)
+        if self.controller not in ("realm", "paper"):
+            raise ConfigError(f"agent.controller: must be 'realm' or 'paper', got {self.controller!r}")
+        _positive("agent.standoff_m", self.standoff_m)
+        _positive("agent.follow_speed_mps", self.follow_speed_mps)
+        if self.exchange not in ("auto", "sync", "pipelined"):
+            raise ConfigError(f"agent.exchange: must be 'auto', 'sync' or 'pipelined', got {self.exchange!r}")
+        _positive("agent.peer_wait_s", self.peer_wait_s, allow_zero=True)
         if not 0 <= self.est_rounds <= 10_000:
             raise ConfigError(f"agent.est_rounds: must be in [0, 10000], got {self.est_rounds}")
         for k, g in enumerate(self.goals):

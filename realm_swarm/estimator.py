@@ -50,6 +50,10 @@ class EstimatorVars:
     """Iterate component (used in the power round)."""
     table: dict[int, Terms]
     """Snapshot terms of every robot heard of so far in this period."""
+    row: dict[int, float] | None = None
+    """The sender's own A_ji by neighbour j: receivers use (A_ij + A_ji) / 2, so both ends of an
+    edge step with the same weight even when their own values differ (stale gamma, timing).
+    None: not sent; the receiver uses its own A_ij."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +89,12 @@ class FiedlerEstimator:
     _snap_x: float = 0.0
     _eps: float = 0.0
     _table: dict[int, Terms] = field(default_factory=dict)
+    _table_period: int = -1
+    """Period index (round // period) the table belongs to."""
+    _snap_on_time: bool = False
+    """The table's own snapshot was taken at the period's first round (not late)."""
     _steps: int = 0
+    _row: dict[int, float] | None = None
 
     def __post_init__(self) -> None:
         self.restart(self.team_size, self.epoch)
@@ -109,6 +118,8 @@ class FiedlerEstimator:
         self._v2_all = {}
         self._eps = self.params.eps_scale / max(team_size - 1, 1)
         self._table = {}
+        self._table_period = -1
+        self._snap_on_time = False
         self.lambda2 = 0.0
         self.residual = math.inf
         self.complete = False
@@ -116,24 +127,44 @@ class FiedlerEstimator:
 
     def vars(self) -> EstimatorVars:
         """The variables to send to the neighbours for the current round."""
-        return EstimatorVars(self.robot_id, self.epoch, self.round, self.x, dict(self._table))
+        return EstimatorVars(self.robot_id, self.epoch, self.round, self.x, dict(self._table),
+                             None if self._row is None else dict(self._row))
+
+    def set_row(self, weights: dict[int, float]) -> None:
+        """This robot's A_ij by neighbour, sent with the next variables (for symmetric weights)."""
+        self._row = {int(j): float(w) for j, w in weights.items()}
 
     def update(self, weights: dict[int, float], neighbours: dict[int, EstimatorVars]) -> None:
         """Advance one round from the neighbours' variables of the same epoch and round.
 
         ``weights`` maps neighbour id to A_ij (missing = 0). Neighbours with another epoch
-        or round are ignored this round.
+        or round are ignored this round. The caller may jump ``round`` forward (a robot
+        that skipped control ticks); a period whose start this robot missed is flooded
+        but not used, and the next period starts clean.
         """
         peers = [
             v for j, v in neighbours.items() if j != self.robot_id and v.epoch == self.epoch and v.round == self.round
         ]
         phase = self.round % self.period
-        lx = sum(float(weights.get(v.robot_id, 0.0)) * (self.x - v.x) for v in peers)
-        if phase == 0:
+        # Symmetric weights: the mean of both ends' values (a neighbour silent this round: our half).
+        weights = {
+            v.robot_id: float(weights.get(v.robot_id, 0.0)) if v.row is None
+            else 0.5 * (float(weights.get(v.robot_id, 0.0)) + float(v.row.get(self.robot_id, 0.0)))
+            for v in peers
+        }
+        lx = sum(w * (self.x - v.x) for v, w in zip(peers, weights.values(), strict=True))
+        period_index = self.round // self.period
+        if phase == 0 or period_index != self._table_period:
             degree = sum(float(weights.get(v.robot_id, 0.0)) for v in peers)
             self._snap_x = self.x
-            self._table = {self.robot_id: (self.x, self.x * self.x, self.x * lx, lx * lx, degree)}
-        else:
+            self._table_period = period_index
+            self._snap_on_time = phase == 0
+            # A late snapshot is from a later power step than the others': keep it out of
+            # every table (they come out incomplete, so nobody uses this period), but still
+            # forward the others' terms.
+            own = {self.robot_id: (self.x, self.x * self.x, self.x * lx, lx * lx, degree)}
+            self._table = own if self._snap_on_time else {}
+        if phase != 0:
             for v in peers:
                 for rid, terms in v.table.items():
                     self._table.setdefault(rid, terms)
@@ -144,6 +175,10 @@ class FiedlerEstimator:
 
     def _finish_period(self) -> None:
         n = self.team_size
+        if not self._snap_on_time:
+            # This robot's snapshot is from a later power step than the others': unusable.
+            self.complete = False
+            return
         self.complete = len(self._table) == n
         terms = np.array(list(self._table.values()))
         k = terms.shape[0]
@@ -161,7 +196,11 @@ class FiedlerEstimator:
             # Same table on every robot -> same shift on every robot.
             shift = math.floor(math.log2(float(np.max(np.abs(terms[:, 0] - mean)))))
             self.x = math.ldexp(self.x - mean, -shift)
-            self._eps = self.params.eps_scale / max(float(terms[:, 4].max()), 1e-9)
+            top_degree = float(terms[:, 4].max())
+            if top_degree > 1e-9:
+                # (A period with no edges at all, as before the first neighbour states,
+                # keeps the old step: eps ~ 1 / 0 would blow the iterate up.)
+                self._eps = self.params.eps_scale / top_degree
 
     @property
     def v2(self) -> float:

@@ -70,7 +70,12 @@ def main(
     # Everything stays on loopback unless the config names its own endpoints.
     net = ["--set", "zenoh.multicast_scouting=false"] if not cfg.zenoh.connect and not cfg.zenoh.listen else []
     sim_net = [*net, "--listen", f"tcp/127.0.0.1:{port}"] if net else []
-    agent_net = [*net, "--listen", "tcp/127.0.0.1:0", "--connect", f"tcp/127.0.0.1:{port}"] if net else []
+    if not net:
+        agent_net: list[str] = []
+    elif cfg.zenoh.launch_topology == "star":
+        agent_net = [*net, "--set", 'zenoh.mode="client"', "--connect", f"tcp/127.0.0.1:{port}"]
+    else:
+        agent_net = [*net, "--listen", "tcp/127.0.0.1:0", "--connect", f"tcp/127.0.0.1:{port}"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     files: list[IO[bytes]] = []
 
@@ -80,9 +85,11 @@ def main(
         return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=env)
 
     mode = ["--lockstep"] if lockstep else []
-    sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, "--out", str(out), *sim_net])
+    agent_mode = ["--set", "run.lockstep=true"] if lockstep else []
+    wait = ["--set", "run.wait_for_team=true"]
+    sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, *wait, "--out", str(out), *sim_net])
     agents = {
-        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_net])
+        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_mode, *agent_net])
         for i in range(cfg.robots.count)
     }
     log.info("launched sim (pid %d) and %d robots; run directory %s", sim.pid, len(agents), out)

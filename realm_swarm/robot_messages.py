@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
+import numpy as np
+
 from realm_swarm.estimator import EstimatorVars, Terms
 from realm_swarm.messages import MAX_ROBOTS, MAX_TICK
 from realm_swarm.visibility import VisibleRegion
@@ -41,17 +43,38 @@ class State:
     """Distance to its goal [m]; -1 when it has none (role election)."""
     lambda2_est: float
     trusted: bool
+    est: EstimatorVars | None = None
+    """The estimator variables for the next round (pipelined exchange), or None."""
+    hops: int = -1
+    """Hops to the leader in the agents' graph (0: the leader; -1: no route known)."""
+    parent: int = -1
+    """The neighbour this robot follows toward the leader (-1: none)."""
+    trail_seq: int = 0
+    """Sequence number of the first trail point."""
+    trail: bytes = field(default=b"", repr=False)
+    """Recent path [m; world] as float32 (K, 2), oldest first."""
+
+    def trail_points(self) -> np.ndarray:
+        """The trail as (K, 2) float64."""
+        return np.frombuffer(self.trail, dtype="<f4").astype(np.float64).reshape(-1, 2)
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        return pack(self.KIND, field_map(self))
+        d = field_map(self)
+        d["est"] = None if self.est is None else _vars_dict(self.est)
+        return pack(self.KIND, d)
 
     def visible_region(self) -> VisibleRegion:
-        """Decode the region (raises ``DecodeError`` if it is malformed)."""
+        """The decoded region (raises ``DecodeError`` if it is malformed); decoded once per message."""
+        cached = self.__dict__.get("_region")
+        if cached is not None:
+            return cached  # type: ignore[no-any-return]
         try:
-            return VisibleRegion.from_bytes(self.region)
+            region = VisibleRegion.from_bytes(self.region)
         except (ValueError, TypeError, KeyError) as exc:
             raise DecodeError(f"state.region: {exc}") from None
+        object.__setattr__(self, "_region", region)
+        return region
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> State:
@@ -77,9 +100,91 @@ class State:
             get_float(k, d, "goal_dist_m", -1.0, 1e7),
             get_float(k, d, "lambda2_est", 0.0, 1e6),
             get_bool(k, d, "trusted"),
+            None if d.get("est") is None else _parse_vars(f"{k}.est", d["est"]),
+            get_int(k, d, "hops", -1, MAX_ROBOTS),
+            get_int(k, d, "parent", -1, MAX_ROBOTS - 1),
+            get_int(k, d, "trail_seq", 0, 2**62),
+            _trail_bytes(k, d.get("trail")),
         )
+        if msg.est is not None and msg.est.robot_id != msg.robot_id:
+            raise DecodeError(f"{k}.est.robot_id: {msg.est.robot_id} in robot {msg.robot_id}'s state")
         msg.visible_region()
         return msg
+
+
+def _vars_dict(v: EstimatorVars) -> dict[str, Any]:
+    """Wire form of estimator variables: the table as uint16 ids and float64 (K, 5) terms."""
+    ids = sorted(v.table)
+    terms = np.array([v.table[i] for i in ids], dtype="<f8").reshape(len(ids), 5)
+    out: dict[str, Any] = {
+        "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
+        "table_ids": np.array(ids, dtype="<u2").tobytes(), "table_terms": terms.tobytes(), "row": None,
+    }
+    if v.row is not None:
+        row_ids = sorted(v.row)
+        out["row"] = [np.array(row_ids, dtype="<u2").tobytes(), np.array([v.row[j] for j in row_ids], "<f8").tobytes()]
+    return out
+
+
+_TERM_BOUNDS = np.array([[-1e150, 0.0, -1e300, 0.0, 0.0], [1e150, 1e300, 1e300, 1e300, float(MAX_ROBOTS)]])
+"""Allowed range of each table term: x, x^2, x L x, (L x)^2, weighted degree."""
+
+
+def _parse_vars(k: str, d: Any) -> EstimatorVars:
+    """Validate the wire form of estimator variables (``k`` names the field in errors)."""
+    if not isinstance(d, dict):
+        raise DecodeError(f"{k}: expected a map")
+    raw_ids, raw_terms = d.get("table_ids"), d.get("table_terms")
+    if not isinstance(raw_ids, bytes) or len(raw_ids) % 2 or len(raw_ids) > 2 * MAX_ROBOTS:
+        raise DecodeError(f"{k}.table_ids: expected at most {MAX_ROBOTS} uint16 ids")
+    ids = np.frombuffer(raw_ids, dtype="<u2")
+    if not isinstance(raw_terms, bytes) or len(raw_terms) != 40 * ids.shape[0]:
+        raise DecodeError(f"{k}.table_terms: expected {ids.shape[0]} rows of 5 float64")
+    terms = np.frombuffer(raw_terms, dtype="<f8").reshape(-1, 5)
+    if np.any(ids >= MAX_ROBOTS) or np.unique(ids).shape[0] != ids.shape[0]:
+        raise DecodeError(f"{k}.table_ids: ids must be distinct and below {MAX_ROBOTS}")
+    if not np.all(np.isfinite(terms)):
+        raise DecodeError(f"{k}.table_terms: contains NaN or inf")
+    if np.any(terms < _TERM_BOUNDS[0]) or np.any(terms > _TERM_BOUNDS[1]):
+        raise DecodeError(f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
+    rows = terms.tolist()
+    table: dict[int, Terms] = {int(i): (r[0], r[1], r[2], r[3], r[4]) for i, r in zip(ids.tolist(), rows, strict=True)}
+    return EstimatorVars(
+        get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
+        get_int(k, d, "epoch", 0, 2**62),
+        get_int(k, d, "round", 0, 2**62),
+        get_float(k, d, "x", -1e150, 1e150),
+        table,
+        _parse_row(k, d.get("row")),
+    )
+
+
+def _parse_row(k: str, raw: Any) -> dict[int, float] | None:
+    if raw is None:
+        return None
+    if not (isinstance(raw, list) and len(raw) == 2 and all(isinstance(b, bytes) for b in raw)):
+        raise DecodeError(f"{k}.row: expected [uint16 ids, float64 weights] or nil")
+    if len(raw[0]) % 2 or len(raw[0]) > 2 * MAX_ROBOTS or len(raw[1]) != 4 * len(raw[0]):
+        raise DecodeError(f"{k}.row: ids and weights do not match (at most {MAX_ROBOTS})")
+    ids = np.frombuffer(raw[0], dtype="<u2")
+    w = np.frombuffer(raw[1], dtype="<f8")
+    if np.any(ids >= MAX_ROBOTS) or np.unique(ids).shape[0] != ids.shape[0]:
+        raise DecodeError(f"{k}.row: ids must be distinct and below {MAX_ROBOTS}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0) or np.any(w > 1e6):
+        raise DecodeError(f"{k}.row: weights must be finite and in [0, 1e6]")
+    return {int(i): float(x) for i, x in zip(ids.tolist(), w.tolist(), strict=True)}
+
+
+MAX_TRAIL_POINTS = 256
+
+
+def _trail_bytes(k: str, raw: Any) -> bytes:
+    if not isinstance(raw, bytes) or len(raw) % 8 or len(raw) > 8 * MAX_TRAIL_POINTS:
+        raise DecodeError(f"{k}.trail: expected float32 (K, 2) with K <= {MAX_TRAIL_POINTS}")
+    pts = np.frombuffer(raw, dtype="<f4")
+    if not np.all(np.isfinite(pts)) or np.any(np.abs(pts) > 1e6):
+        raise DecodeError(f"{k}.trail: points must be finite and within 1e6 m")
+    return raw
 
 
 @dataclass(frozen=True)
@@ -90,42 +195,13 @@ class Est:
     vars: EstimatorVars
 
     def to_bytes(self) -> bytes:
-        """Encode (the table as [id, x, x^2, x L x, (L x)^2, degree] rows)."""
-        v = self.vars
-        rows = [[rid, *terms] for rid, terms in sorted(v.table.items())]
-        return pack(self.KIND, {"robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x, "table": rows})
+        """Encode."""
+        return pack(self.KIND, _vars_dict(self.vars))
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> Est:
         """Decode and validate."""
-        d = unpack(cls.KIND, payload)
-        k = cls.KIND
-        rows = d.get("table")
-        if not isinstance(rows, list) or len(rows) > MAX_ROBOTS:
-            raise DecodeError(f"{k}.table: expected a list of at most {MAX_ROBOTS} rows")
-        table: dict[int, Terms] = {}
-        for n, row in enumerate(rows):
-            if not isinstance(row, list) or len(row) != 6:
-                raise DecodeError(f"{k}.table[{n}]: expected [id, x, x2, xlx, lx2, degree]")
-            item = dict(zip(("id", "x", "x2", "xlx", "lx2", "degree"), row, strict=True))
-            where = f"{k}.table[{n}]"
-            rid = get_int(where, item, "id", 0, MAX_ROBOTS - 1)
-            table[rid] = (
-                get_float(where, item, "x", -1e150, 1e150),
-                get_float(where, item, "x2", 0.0, 1e300),
-                get_float(where, item, "xlx", -1e300, 1e300),
-                get_float(where, item, "lx2", 0.0, 1e300),
-                get_float(where, item, "degree", 0.0, float(MAX_ROBOTS)),
-            )
-        return cls(
-            EstimatorVars(
-                get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
-                get_int(k, d, "epoch", 0, 2**62),
-                get_int(k, d, "round", 0, 2**62),
-                get_float(k, d, "x", -1e150, 1e150),
-                table,
-            )
-        )
+        return cls(_parse_vars(cls.KIND, unpack(cls.KIND, payload)))
 
 
 @dataclass(frozen=True)
@@ -197,6 +273,10 @@ class Telemetry:
     bytes_sent: int
     goals_reached: int = 0
     goals_total: int = 0
+    goals_left: int = 0
+    """Goals not yet reached and held (0: the robot's task list is done)."""
+    guard_cuts: int = 0
+    """realm controller: ticks so far in which the step guard cut the wanted step."""
 
     def to_bytes(self) -> bytes:
         """Encode."""
@@ -243,4 +323,6 @@ class Telemetry:
             get_int(k, d, "bytes_sent", 0),
             get_int(k, d, "goals_reached", 0, 1_000_000),
             get_int(k, d, "goals_total", 0, 1_000_000),
+            get_int(k, d, "goals_left", 0, 1_000_000),
+            get_int(k, d, "guard_cuts", 0),
         )

@@ -44,6 +44,9 @@ def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: lis
         conf.insert_json5("connect/endpoints", json.dumps(endpoints_connect))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
+    if cfg.mode == "client":
+        # A client gives up at once when its router is not up yet; keep trying for a while.
+        conf.insert_json5("connect/timeout_ms", "30000")
     return conf
 
 

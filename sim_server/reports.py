@@ -30,6 +30,8 @@ class AgentReports:
         self.ticks = 0
         self.reporters: set[int] = set()
         self.goals: dict[int, tuple[int, int]] = {}
+        self.goals_left: dict[int, int] = {}
+        self.guard_cuts: dict[int, int] = {}
         self.invalid: dict[int, int] = {}
 
     def add(self, tel: Telemetry) -> None:
@@ -38,7 +40,14 @@ class AgentReports:
         self.reporters.add(tel.robot_id)
         self.bytes_last[tel.robot_id] = max(self.bytes_last.get(tel.robot_id, 0), tel.bytes_sent)
         self.goals[tel.robot_id] = (tel.goals_reached, tel.goals_total)
+        self.goals_left[tel.robot_id] = tel.goals_left
+        self.guard_cuts[tel.robot_id] = tel.guard_cuts
         self.invalid[tel.robot_id] = tel.invalid_messages
+
+    def all_goals_done(self, robots: int) -> bool:
+        """Every robot has reported, had goals, and has none left."""
+        total = sum(g[1] for g in self.goals.values())
+        return len(self.goals_left) == robots and total > 0 and not any(self.goals_left.values())
 
     def has(self, tick: int, robot: int) -> bool:
         """Whether ``robot`` reported ``tick``."""
@@ -103,4 +112,5 @@ class AgentReports:
             "goals_reached": sum(g[0] for g in self.goals.values()) if self.goals else None,
             "goals_total": sum(g[1] for g in self.goals.values()) if self.goals else None,
             "agent_invalid_messages": sum(self.invalid.values()),
+            "guard_cuts": sum(self.guard_cuts.values()),
         }

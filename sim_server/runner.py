@@ -48,7 +48,14 @@ class SimStats:
 
     invalid_messages: int = 0
     missed_ticks: int = 0
+    """Lockstep ticks that timed out waiting for a robot."""
     overruns: int = 0
+    """Real-time ticks the sim itself finished late."""
+    late_ticks: int = 0
+    """Real-time ticks in which some live robot's command for the tick was not in by its end."""
+    late_robot_ticks: int = 0
+    ticks_missed: int = 0
+    """Ticks with any of the above (each tick counted once)."""
     tick_ms: list[float] = field(default_factory=list)
 
 
@@ -66,6 +73,9 @@ class SimRunner:
         self.lost: list[dict[str, float | int]] = []
         self.cmds: dict[int, _Cmd] = {}
         self.stats = SimStats()
+        self._tick_missed = False
+        self.done_at_s: float | None = None
+        """Sim time [s] at which every goal was reached and held (None: not done)."""
         self.summary = Summary(cfg.robots.count, cfg.run.dt_s)
         self.reports = AgentReports(cfg.robots.count, cfg.run.dt_s)
         self._pending_record: tuple[Observation, int] | None = None
@@ -169,7 +179,10 @@ class SimRunner:
 
     # ---- loop --------------------------------------------------------------------------
     def wait_for_robots(self, stop: threading.Event) -> None:
-        """Lockstep start: wait until every robot is alive; RuntimeError on timeout."""
+        """Before the first tick (lockstep or ``run.wait_for_team``): wait for the whole team.
+
+        RuntimeError when a robot has not come alive within ``run.start_timeout_s``.
+        """
         deadline = time.monotonic() + self.cfg.run.start_timeout_s
         want = set(range(self.cfg.robots.count))
         while not want <= self.alive and not stop.is_set():
@@ -185,6 +198,12 @@ class SimRunner:
         v = np.zeros((n, 2))
         w = np.zeros(n)
         now = time.monotonic()
+        if not self.cfg.run.lockstep:
+            late = [i for i in self.alive if i not in self.cmds or self.cmds[i].tick != tick]
+            if late:
+                self.stats.late_ticks += 1
+                self.stats.late_robot_ticks += len(late)
+                self._tick_missed = True
         for i, cmd in self.cmds.items():
             fresh = cmd.tick == tick if self.cfg.run.lockstep else now - cmd.wall_s <= CMD_FRESH_S
             if fresh:
@@ -218,6 +237,7 @@ class SimRunner:
             left = deadline - time.monotonic()
             if left <= 0:
                 self.stats.missed_ticks += 1
+                self._tick_missed = True
                 log.warning(
                     "tick %d: no answer from robot(s) %s within %.2fs",
                     tick, sorted(pending), self.cfg.run.lockstep_timeout_s,
@@ -227,7 +247,7 @@ class SimRunner:
 
     def run(self, stop: threading.Event, max_ticks: int | None) -> str:
         """Run until done; returns the status ("completed", "interrupted" or "failed")."""
-        if self.cfg.run.lockstep:
+        if self.cfg.run.lockstep or self.cfg.run.wait_for_team:
             self.wait_for_robots(stop)
         dt = self.cfg.run.dt_s
         start, start_tick = time.monotonic(), self.sim.tick
@@ -237,6 +257,7 @@ class SimRunner:
                 self.flush_record()
                 return "interrupted"
             t0 = time.perf_counter()
+            self._tick_missed = False
             self._drain(0.0)
             obs = self.sim.sense()
             self.publish(obs)
@@ -249,17 +270,24 @@ class SimRunner:
                 if time.monotonic() > deadline:
                     # Late: count it and re-anchor the schedule rather than burst to catch up.
                     self.stats.overruns += 1
+                    self._tick_missed = True
                     start, start_tick = time.monotonic(), obs.tick + 1
                     deadline = start
                 while (left := deadline - time.monotonic()) > 0 and not stop.is_set():
                     self._drain(left)
             v, w = self.commands(obs.tick)
+            self.stats.ticks_missed += self._tick_missed
             # Lockstep has every report of this tick by now; in real time a report may still
             # be on its way, so a tick's record is written one tick late.
             self._record_later(obs)
             if self.cfg.run.lockstep:
                 self.flush_record()
             self.sim.advance(v, w)
+            if self.cfg.run.stop_when_done and self.reports.all_goals_done(len(self.alive) or self.cfg.robots.count):
+                self.flush_record()
+                self.done_at_s = self.sim.t_s
+                log.info("every goal reached and held at t=%.1fs; the run ends", self.sim.t_s)
+                return "completed"
             if max_ticks and self.sim.tick % progress_every == 0:
                 log.info(
                     "tick %d/%d  t=%.1fs  coverage=%.2f  lambda2=%.3f  connected=%s",
@@ -293,7 +321,11 @@ class SimRunner:
             invalid_messages=self.stats.invalid_messages + agent["agent_invalid_messages"],
             sim_invalid_messages=self.stats.invalid_messages,
             robots_lost=self.lost,
-            missed_ticks=self.stats.missed_ticks + self.stats.overruns,
+            missed_ticks=self.stats.ticks_missed,
+            lockstep_timeouts=self.stats.missed_ticks,
+            goals_done_at_s=self.done_at_s,
+            sim_overruns=self.stats.overruns,
+            late_robot_ticks=self.stats.late_robot_ticks,
             speed_clipped=self.sim.counters.speed_clipped,
             sim_tick_ms_p50=float(np.percentile(ticks_ms, 50)),
             sim_tick_ms_p99=float(np.percentile(ticks_ms, 99)),

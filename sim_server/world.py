@@ -172,8 +172,12 @@ class GridWorld(World):
     def _cast(self, origins: Points, dirs: Points, caps_m: FloatArray) -> FloatArray:
         """Compiled per-ray walk (``gridcast_jit``); distances [m]."""
         res = self.index.resolution_m
-        cells = cast_cells(self.index.blocked, self.index.clear, self.index.to_cells(origins), dirs, caps_m / res)
-        out: FloatArray = cells * res
+        caps_cells = caps_m / res
+        cells = cast_cells(self.index.blocked, self.index.clear, self.index.to_cells(origins), dirs, caps_cells)
+        # No hit returns the cap itself: (cap / res) * res can round below cap, which made
+        # about 6% of short free segments read "blocked" (false collisions) and free beams
+        # read as returns a hair short of max range.
+        out: FloatArray = np.where(cells >= caps_cells, caps_m, cells * res)
         return out
 
     def segment_clear(self, p: Points, q: Points) -> BoolArray:

@@ -16,10 +16,17 @@ from realm_swarm.validate import finite_array, positive_scalar
 from realm_swarm.visibility import distance, metric
 from realm_swarm.visibility.augment import cloud_points, scan_polar
 from realm_swarm.visibility.flip import spherical_flip
-from realm_swarm.visibility.hull2d import star_hull_complex
+from realm_swarm.visibility.hull2d import ORIGIN, star_hull_complex
 
 SCHEMA_VERSION = 1
+"""Wire form with float32 facets (any dimension)."""
+RING_SCHEMA_VERSION = 2
+"""Wire form of a 2D region as its quantised hull ring (what a 2D region sends)."""
 MAX_FACETS = 200_000
+ANGLE_BINS = 65536
+"""A 2D ring vertex's angle is sent as one of 2^16 bins (9.6e-5 rad: 1 mm at 10 m)."""
+RANGE_STEPS = 65535
+"""...and its range as a 16-bit fraction of max range (0.3 mm at 20 m)."""
 DEFAULT_LSE_ALPHA = 10.0
 """Log-sum-exp sharpness alpha [1/m]; the authors' prototype uses 10."""
 
@@ -51,6 +58,7 @@ class VisibleRegion:
         self._init_checked(normals, offsets, radius, max_range, lse_alpha)
         self._flipped_vertices = flipped_vertices
         self._triangles = triangles
+        self._ring: tuple[np.ndarray, np.ndarray, int] | None = None
 
     def _init_checked(
         self, normals: FloatArray, offsets: FloatArray, radius: float, max_range: float, lse_alpha: float
@@ -90,6 +98,7 @@ class VisibleRegion:
         self.offsets = offsets.astype(np.float32).astype(np.float64)
         self._flipped_vertices = flipped_vertices
         self._triangles = triangles
+        self._ring = None
         return self
 
     @property
@@ -157,16 +166,47 @@ class VisibleRegion:
     def _from_polar_2d(
         cls, ang: FloatArray, rho: FloatArray, radius: float, max_range: float, lse_alpha: float
     ) -> VisibleRegion:
-        """Build from augmented polar points: angles (N,) strictly increasing, ranges (N,)."""
+        """Build from augmented polar points: angles (N,) strictly increasing, ranges (N,).
+
+        The hull is found on the exact points; its vertices are then quantised to the
+        wire form (``ANGLE_BINS``, ``RANGE_STEPS``) and the facets computed from those,
+        so the sender works with exactly the region its neighbours decode.
+        """
         flip_rho = 2.0 * radius - rho  # the flip keeps the angle and maps rho to 2r - rho
         z = flip_rho * np.cos(ang) + 1j * (flip_rho * np.sin(ang))
-        _, hull = star_hull_complex(z, ang)
+        idx, _ = star_hull_complex(z, ang)
+        at_origin = np.flatnonzero(idx == ORIGIN)
+        origin = int(at_origin[0]) if at_origin.shape[0] else -1
+        verts = idx[idx != ORIGIN]
+        bins = np.rint((ang[verts] + np.pi) * (ANGLE_BINS / (2.0 * np.pi))).astype(np.int64) % ANGLE_BINS
+        steps = np.clip(np.rint(rho[verts] * (RANGE_STEPS / max_range)), 1, RANGE_STEPS).astype(np.int64)
+        return cls._from_ring(bins.astype(np.uint16), steps.astype(np.uint16), origin, radius, max_range, lse_alpha)
+
+    @classmethod
+    def _from_ring(
+        cls, bins: np.ndarray, steps: np.ndarray, origin: int, radius: float, max_range: float, lse_alpha: float
+    ) -> VisibleRegion:
+        """Facets of the quantised ring: vertex k at angle bin ``bins[k]``, range step ``steps[k]``.
+
+        ``origin`` is where the viewpoint sits in the ring (-1: not a vertex). Vertices
+        that quantised onto their predecessor are dropped.
+        """
+        ang = bins.astype(np.float64) * (2.0 * np.pi / ANGLE_BINS) - np.pi
+        flip_rho = 2.0 * radius - steps.astype(np.float64) * (max_range / RANGE_STEPS)
+        hull = flip_rho * np.cos(ang) + 1j * (flip_rho * np.sin(ang))
+        if origin >= 0:
+            hull = np.insert(hull, origin, 0.0)
+        hull = hull[hull != np.roll(hull, 1)] if hull.shape[0] > 1 else hull
+        if hull.shape[0] < 3:
+            raise ValueError(f"ring: {hull.shape[0]} distinct vertices; a region needs at least 3")
         edge = np.concatenate((hull[1:], hull[:1])) - hull
         unit_normal = -1j * edge / np.abs(edge)  # edge turned clockwise: outward for a ccw hull
         offsets = (unit_normal.conjugate() * hull).real
         normals = unit_normal.view(np.float64).reshape(-1, 2)
         verts = hull.view(np.float64).reshape(-1, 2)
-        return cls._trusted(normals, offsets, radius, max_range, lse_alpha, verts)
+        region = cls._trusted(normals, offsets, radius, max_range, lse_alpha, verts)
+        region._ring = (bins, steps, origin)
+        return region
 
     @classmethod
     def _from_cloud_3d(cls, pts: Points, radius: float, max_range: float, lse_alpha: float) -> VisibleRegion:
@@ -277,16 +317,22 @@ class VisibleRegion:
 
     # ------------------------------------------------------------------ wire form
     def to_bytes(self) -> bytes:
-        """Compact msgpack form: float32 normals and offsets plus radius and parameters."""
-        payload = {
-            "v": SCHEMA_VERSION,
-            "dim": self.dim,
-            "radius_m": self.radius,
-            "max_range_m": self.max_range,
-            "lse_alpha": self.lse_alpha,
-            "normals": self.normals.astype("<f4").tobytes(),
-            "offsets": self.offsets.astype("<f4").tobytes(),
+        """Compact msgpack form.
+
+        A 2D region built from a scan or cloud sends its quantised hull ring (4 B per
+        vertex: 16-bit angle bin and range step); any other region sends float32
+        facets (4 (D + 1) B per facet).
+        """
+        payload: dict[str, Any] = {
+            "dim": self.dim, "radius_m": self.radius, "max_range_m": self.max_range, "lse_alpha": self.lse_alpha,
         }
+        if self._ring is not None:
+            bins, steps, origin = self._ring
+            payload.update(v=RING_SCHEMA_VERSION, bins=bins.astype("<u2").tobytes(),
+                           steps=steps.astype("<u2").tobytes(), origin=origin)
+        else:
+            payload.update(v=SCHEMA_VERSION, normals=self.normals.astype("<f4").tobytes(),
+                           offsets=self.offsets.astype("<f4").tobytes())
         packed: bytes = msgpack.packb(payload, use_bin_type=True)
         return packed
 
@@ -301,14 +347,23 @@ class VisibleRegion:
             raise ValueError(f"data: not valid msgpack ({type(exc).__name__}: {exc})") from None
         if not isinstance(msg, dict):
             raise ValueError("data: expected a msgpack map")
-        expected = {"v", "dim", "radius_m", "max_range_m", "lse_alpha", "normals", "offsets"}
+        version = msg.get("v")
+        common = {"v", "dim", "radius_m", "max_range_m", "lse_alpha"}
+        if version == RING_SCHEMA_VERSION:
+            expected = common | {"bins", "steps", "origin"}
+        elif version == SCHEMA_VERSION:
+            expected = common | {"normals", "offsets"}
+        else:
+            raise ValueError(
+                f"v: unsupported schema version {version!r} (expected {SCHEMA_VERSION} or {RING_SCHEMA_VERSION})"
+            )
         if set(msg) != expected:
             raise ValueError(f"data: keys {sorted(msg)} differ from {sorted(expected)}")
-        if msg["v"] != SCHEMA_VERSION:
-            raise ValueError(f"v: unsupported schema version {msg['v']!r} (expected {SCHEMA_VERSION})")
         dim = msg["dim"]
         if dim not in (2, 3) or isinstance(dim, bool):
             raise ValueError(f"dim: must be 2 or 3, got {dim!r}")
+        if version == RING_SCHEMA_VERSION:
+            return cls._ring_from_wire(msg)
         for key in ("normals", "offsets"):
             if not isinstance(msg[key], bytes):
                 raise ValueError(f"{key}: expected binary float32 data")
@@ -317,6 +372,32 @@ class VisibleRegion:
         normals = np.frombuffer(msg["normals"], dtype="<f4").reshape(-1, dim).astype(np.float64)
         offsets = np.frombuffer(msg["offsets"], dtype="<f4").astype(np.float64)
         return cls(normals, offsets, msg["radius_m"], msg["max_range_m"], msg["lse_alpha"])
+
+    @classmethod
+    def _ring_from_wire(cls, msg: dict[str, Any]) -> VisibleRegion:
+        if msg["dim"] != 2:
+            raise ValueError(f"dim: a ring region is 2D, got {msg['dim']}")
+        for key in ("bins", "steps"):
+            if not isinstance(msg[key], bytes) or len(msg[key]) % 2:
+                raise ValueError(f"{key}: expected binary uint16 data")
+        if len(msg["bins"]) != len(msg["steps"]):
+            raise ValueError(f"steps: {len(msg['steps']) // 2} ranges for {len(msg['bins']) // 2} angle bins")
+        bins = np.frombuffer(msg["bins"], dtype="<u2").astype(np.uint16)
+        steps = np.frombuffer(msg["steps"], dtype="<u2").astype(np.uint16)
+        if not 2 <= bins.shape[0] <= MAX_FACETS:
+            raise ValueError(f"bins: vertex count {bins.shape[0]} outside [2, {MAX_FACETS}]")
+        if np.any(steps == 0):
+            raise ValueError("steps: a vertex range of 0 puts it on the viewpoint")
+        origin = msg["origin"]
+        if not isinstance(origin, int) or isinstance(origin, bool) or not -1 <= origin <= bins.shape[0]:
+            raise ValueError(f"origin: must be -1 or a ring position in [0, {bins.shape[0]}], got {origin!r}")
+        radius = positive_scalar("radius_m", msg["radius_m"])
+        max_range = positive_scalar("max_range_m", msg["max_range_m"])
+        _check_radius(radius, max_range)
+        lse_alpha = positive_scalar("lse_alpha", msg["lse_alpha"])
+        if np.count_nonzero(np.diff(bins.astype(np.int64)) < 0) > 1:  # one wrap past pi at most
+            raise ValueError("bins: vertex angles are not in counter-clockwise order")
+        return cls._from_ring(bins, steps, origin, radius, max_range, lse_alpha)
 
 
 def _check_radius(radius: float, max_range: float) -> None:

@@ -1,4 +1,11 @@
-"""The paper's navigation scenario in lockstep: robot processes over Zenoh vs the centralized reference."""
+"""The paper's navigation scenario in lockstep: robot processes over Zenoh vs the centralized reference.
+
+Both controllers run as real processes. The printed (``paper``) controller is smooth in the
+estimate, so the processes must track the centralized reference within 0.5 m over 200
+ticks; the ``realm`` controller makes discrete choices (which trail point, how far the guard
+lets a step go) that a few-percent estimate difference can flip after ~100 ticks, so there the
+outcome (goals reached, line of sight kept) must match.
+"""
 
 from __future__ import annotations
 
@@ -19,10 +26,11 @@ DEMO = Path(__file__).resolve().parents[2] / "configs" / "demo.toml"
 TICKS = 250
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+@pytest.fixture(scope="module", params=["paper", "realm"])
+def runs(tmp_path_factory, request):
     tmp = tmp_path_factory.mktemp("nav")
-    overrides = [f"run.duration_s={TICKS / 10}", f'run.swarm="t{uuid.uuid4().hex[:8]}"']
+    overrides = [f"run.duration_s={TICKS / 10}", f'run.swarm="t{uuid.uuid4().hex[:8]}"',
+                 f'agent.controller="{request.param}"']
     out = tmp / "run"
     args = [sys.executable, "-m", "realm_swarm.cli", "launch", str(DEMO), "--lockstep", "--out", str(out)]
     for o in overrides:
@@ -34,11 +42,11 @@ def runs(tmp_path_factory):
     cfg = load_config(DEMO, overrides)
     team = InProcessTeam(cfg, load_world(cfg, DEMO.parent), centralized=True)
     central = [team.step() for _ in range(TICKS)]
-    return distributed, summary, central, team
+    return distributed, summary, central, team, request.param
 
 
 def test_navigation_keeps_true_los_with_no_collisions_and_no_false_edges(runs):
-    distributed, summary, _, _ = runs
+    distributed, summary, _, _, _ = runs
     assert len(distributed) == TICKS
     assert all(line["true_connected"] for line in distributed)
     assert summary["connected_fraction"] == 1.0
@@ -49,12 +57,16 @@ def test_navigation_keeps_true_los_with_no_collisions_and_no_false_edges(runs):
     assert distributed[-1]["positions"]["0"][1] > distributed[0]["positions"]["0"][1] + 3.0
 
 
-def test_robot_processes_follow_the_centralized_reference_within_half_a_metre(runs):
-    distributed, summary, central, team = runs
+def test_robot_processes_follow_the_centralized_reference(runs):
+    distributed, summary, central, team, controller = runs
     deviation = [
         max(np.hypot(*(np.array(line["positions"][str(i)]) - entry.obs.positions[i])) for i in range(4))
         for line, entry in zip(distributed[:200], central[:200], strict=True)
     ]
-    assert max(deviation) < 0.5
+    if controller == "paper":
+        assert max(deviation) < 0.5
+    else:
+        assert max(deviation[:60]) < 0.5
+        assert all(entry.obs.truth.connected for entry in central)
     reached_central = sum(node.goals_reached for node in team.nodes)
     assert summary["goals_reached"] == reached_central

@@ -90,3 +90,22 @@ def test_a_split_team_never_trusts_its_estimate_and_holds_still():
         entry = t.step()
     assert not any(tel.trusted for tel in entry.telemetry)
     assert np.all(entry.commands == 0.0)
+
+
+def test_auto_exchange_is_sync_in_lockstep_and_for_small_real_time_teams():
+    assert not team("run.lockstep=true", "robots.count=12").nodes[0].pipelined
+    assert not team("robots.count=8").nodes[0].pipelined
+    assert team("robots.count=9").nodes[0].pipelined
+    assert team('agent.exchange="pipelined"').nodes[0].pipelined
+    assert not team('agent.exchange="sync"', "robots.count=12").nodes[0].pipelined
+
+
+def test_pipelined_exchange_converges_to_the_weighted_lambda2_of_a_still_team():
+    """One estimator round per tick from the neighbours' previous states; a still team is exact."""
+    t = team('agent.exchange="pipelined"', "agent.k_c=0.0")
+    for _ in range(60):
+        entry = t.step()
+    assert all(tel.trusted for tel in entry.telemetry)
+    for tel in entry.telemetry:
+        assert tel.lambda2_est == pytest.approx(entry.weighted_lambda2, rel=1e-3)
+    assert all(n.est_missing == 0 for n in t.nodes)  # every previous state was in

@@ -121,3 +121,31 @@ def test_warm_start_tracks_a_slowly_changing_graph():
         lam = fiedler(adj)[0]
         errors.append(max(abs(e.lambda2 - lam) / lam for e in ests))
     assert np.percentile(errors, 95) < 0.10  # the issue's in-motion target
+
+
+def test_a_period_without_edges_does_not_blow_the_iterate_up():
+    """Before any neighbour is heard every degree is 0; the step must not become 0.5 / 0."""
+    ests = run_rounds(np.zeros((5, 5)), 10)  # two empty periods
+    assert all(abs(e.x) < 10 and e._eps < 1.0 for e in ests)
+    run_rounds(path(5), 200, ests=ests)
+    assert all(e.trusted and e.lambda2 == pytest.approx(2 - 2 * np.cos(np.pi / 5), rel=1e-6) for e in ests)
+
+
+def test_a_robot_that_skips_rounds_spoils_only_the_periods_it_missed():
+    """Robot 2 misses rounds 12..17, including the start of period 3 (rounds 15..19)."""
+    adj = path(5)
+    ests = run_rounds(adj, 12)
+    for r in range(12, 120):
+        msgs = {e.robot_id: e.vars() for e in ests if not (e.robot_id == 2 and 12 <= r < 18)}
+        for e in ests:
+            if e.robot_id not in msgs:
+                continue
+            e.round = r  # the caller numbers rounds by the tick, skipped ones included
+            i = e.robot_id
+            nbrs = {j: msgs[j] for j in msgs if j != i and adj[i, j] > 0}
+            e.update({j: float(adj[i, j]) for j in nbrs}, nbrs)
+        if r == 19:
+            # Period 3 began while robot 2 was away: nobody may use it.
+            assert not any(e.complete for e in ests)
+    lam = 2 - 2 * np.cos(np.pi / 5)
+    assert all(e.complete and e.lambda2 == pytest.approx(lam, rel=1e-3) for e in ests)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import msgpack
@@ -54,12 +55,34 @@ def test_est_round_trips():
 def test_est_rejects_malformed_tables():
     v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5)})
     raw = msgpack.unpackb(Est(v).to_bytes())
-    raw["table"] = [[3, 1.0, -1.0, 0.0, 0.0, 1.0]]  # negative x^2
-    with pytest.raises(DecodeError, match=r"table\[0\]\.x2"):
-        Est.from_bytes(msgpack.packb(raw))
-    raw["table"] = [[3, 1.0]]
-    with pytest.raises(DecodeError, match="expected"):
-        Est.from_bytes(msgpack.packb(raw))
+    for key, value, needle in [
+        ("table_terms", np.array([[1.0, -1.0, 0.0, 0.0, 1.0]]).tobytes(), "outside its range"),  # x^2 < 0
+        ("table_terms", np.array([[np.nan, 1.0, 0.0, 0.0, 1.0]]).tobytes(), "NaN"),
+        ("table_terms", b"\x00" * 24, "rows of 5"),
+        ("table_ids", b"\x03", "uint16"),
+        ("table_ids", np.array([9999], dtype="<u2").tobytes(), "below"),
+        ("table_ids", [3], "uint16"),
+    ]:
+        bad = dict(raw)
+        bad[key] = value
+        with pytest.raises(DecodeError, match=needle):
+            Est.from_bytes(msgpack.packb(bad))
+    two = dict(raw, table_ids=np.array([3, 3], dtype="<u2").tobytes(), table_terms=np.zeros(10).tobytes())
+    with pytest.raises(DecodeError, match="distinct"):
+        Est.from_bytes(msgpack.packb(two))
+
+
+def test_state_carries_estimator_variables_for_the_pipelined_exchange():
+    region = VisibleRegion.from_scan(np.full(36, 5.0), np.linspace(-np.pi, np.pi, 36, endpoint=False), 10.0, 150.0)
+    v = EstimatorVars(2, 7, 11, 0.5, {2: (0.5, 0.25, 0.1, 0.2, 1.0), 0: (-0.1, 0.01, 0.0, 0.0, 2.0)})
+    state = State(2, 10, 1.0, 1.0, 2.0, 0.0, region.to_bytes(), 1.0, "leader", 3.0, 0.4, True, v)
+    back = State.from_bytes(state.to_bytes())
+    assert back.est == v and back == state
+    assert State.from_bytes(dataclasses.replace(state, est=None).to_bytes()).est is None
+    raw = msgpack.unpackb(state.to_bytes())
+    raw["est"]["robot_id"] = 1
+    with pytest.raises(DecodeError, match=r"est\.robot_id"):
+        State.from_bytes(msgpack.packb(raw))
 
 
 @pytest.mark.parametrize(

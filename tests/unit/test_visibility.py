@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
 
 from realm_swarm import synthetic
 from realm_swarm.visibility import VisibleRegion, flip_jacobian, spherical_flip
@@ -196,8 +197,10 @@ def test_from_bytes_rejects_malformed_payloads(payload, match):
 def test_from_bytes_rejects_wrong_version_nan_and_non_unit_normals():
     import msgpack
 
-    _, _, _, region = scene_region(0)
+    _, _, _, scanned = scene_region(0)
+    region = VisibleRegion(scanned.normals, scanned.offsets, scanned.radius, scanned.max_range)  # facet form
     good = msgpack.unpackb(region.to_bytes())
+    assert good["v"] == 1
     for key, value, match in [
         ("v", 99, "schema version"),
         ("dim", 4, "dim"),
@@ -210,6 +213,56 @@ def test_from_bytes_rejects_wrong_version_nan_and_non_unit_normals():
         bad[key] = value
         with pytest.raises(ValueError, match=match):
             VisibleRegion.from_bytes(msgpack.packb(bad))
+
+
+def test_ring_form_rejects_malformed_rings():
+    import msgpack
+
+    _, _, _, region = scene_region(0)
+    good = msgpack.unpackb(region.to_bytes())
+    assert good["v"] == 2
+    k = len(good["bins"]) // 2
+    for key, value, match in [
+        ("bins", b"abc", "uint16"),
+        ("steps", good["steps"][:-2], "ranges for"),
+        ("steps", bytes(2 * k), "viewpoint"),
+        ("origin", k + 5, "origin"),
+        ("origin", True, "origin"),
+        ("bins", good["bins"][::-1], "counter-clockwise"),
+        ("dim", 3, "2D"),
+        ("bins", b"", "vertex count"),
+    ]:
+        bad = dict(good)
+        bad[key] = value
+        if key == "bins" and value == b"":
+            bad["steps"] = b""
+        with pytest.raises(ValueError, match=match):
+            VisibleRegion.from_bytes(msgpack.packb(bad))
+
+
+def test_ring_form_is_a_third_of_the_facet_form_and_keeps_visibility():
+    """Quantising the hull ring (16-bit angle and range) moves no LoS verdict of the scene's queries."""
+    for seed in range(6):
+        _, _, _, region = scene_region(seed)
+        facet = VisibleRegion(region.normals, region.offsets, region.radius, region.max_range)
+        assert len(region.to_bytes()) * 2.5 < len(facet.to_bytes())
+        back = VisibleRegion.from_bytes(region.to_bytes())
+        np.testing.assert_array_equal(back.normals, region.normals)
+        # Against the unquantised hull (Qhull on the exact flipped points): verdicts differ
+        # only within a millimetre of the region's boundary.
+        _, ranges, angles, _ = scene_region(seed)
+        pts = np.column_stack(
+            (np.minimum(ranges, MAX_RANGE) * np.cos(angles), np.minimum(ranges, MAX_RANGE) * np.sin(angles))
+        )
+        flipped = np.vstack((spherical_flip(pts, RADIUS), np.zeros((1, 2))))
+        eq = ConvexHull(flipped).equations
+        exact = VisibleRegion(eq[:, :2], -eq[:, 2], RADIUS, MAX_RANGE)
+        q = np.random.default_rng(seed).uniform(-12, 12, (4000, 2))
+        differ = exact.is_visible(q) != region.is_visible(q)
+        if differ.any():
+            for p in q[differ]:
+                u = p / np.linalg.norm(p)
+                assert exact.is_visible(p + 1e-3 * u) != exact.is_visible(p - 1e-3 * u)
 
 
 def test_metric_distance_in_round_room_is_metres_to_the_wall():

@@ -326,3 +326,18 @@ def test_compiled_and_vectorised_grid_casters_agree(clutter_grid):
     compiled = clutter_grid.cast(origins, dirs, 6.0)
     vectorised = cast_grid(clutter_grid.index, np.repeat(origins, 90, axis=0), dirs.reshape(-1, 2), np.full(720, 6.0))
     np.testing.assert_allclose(compiled.reshape(-1), vectorised, atol=1e-9)
+
+
+def test_grid_short_free_segments_are_clear_and_free_beams_reach_max_range_exactly():
+    """Regression: (cap / res) * res rounding below cap made ~6% of short free moves "blocked"."""
+    grid = np.zeros((80, 80), dtype=bool)
+    grid[:, 0] = grid[:, -1] = grid[0, :] = grid[-1, :] = True
+    world = GridWorld("box", grid, 0.05, (0.0, 0.0))
+    rng = np.random.default_rng(3)
+    p = rng.uniform(1.0, 3.0, (5000, 2))
+    step = rng.uniform(-0.02, 0.02, (5000, 2))
+    assert world.segment_clear(p, p + step).all()
+    angles = rng.uniform(-np.pi, np.pi, (1, 500))
+    dirs = np.stack((np.cos(angles), np.sin(angles)), axis=-1)
+    ranges = world.cast(np.array([[2.0, 2.0]]), dirs, 0.7)
+    assert np.all(ranges == 0.7)

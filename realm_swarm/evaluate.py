@@ -1,0 +1,250 @@
+"""``realm eval SUITE``: scenarios x controller variants x seeds, headless, into one table.
+
+A suite is a TOML file::
+
+    seeds = [1, 2, 3, 4, 5]
+    ticks = 3000                      # cap per run (the run also ends when every goal is done)
+
+    [[scenario]]
+    name = "office"
+    config = "../demo.toml"           # relative to the suite file
+    set = ["robots.count=4"]          # optional overrides
+
+    [[variant]]
+    name = "realm"
+    set = []
+
+Each run steps the robot nodes in process against the simulator in lockstep (the same node
+code and message encodings as the processes; ``InProcessTeam``) and writes
+``OUT/<scenario>/<variant>/seed<k>/summary.json``. A variant ``alone`` is run automatically
+per scenario and seed: robot 0 by itself with the same goals, the time the team's time is
+compared with. The table (``table.md``, ``table.csv``) aggregates per scenario and variant.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from realm_swarm.config import ConfigError, load_config, read_toml_file
+
+log = logging.getLogger("realm.eval")
+
+
+class SuiteError(ValueError):
+    """A malformed suite file (names the file and the problem)."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A scenario file with overrides."""
+
+    name: str
+    config: Path
+    overrides: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A controller variant: overrides applied on top of every scenario."""
+
+    name: str
+    overrides: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Suite:
+    """What ``realm eval`` runs."""
+
+    seeds: tuple[int, ...]
+    ticks: int
+    scenarios: tuple[Scenario, ...]
+    variants: tuple[Variant, ...]
+
+
+def load_suite(path: Path) -> Suite:
+    """Parse and check a suite file."""
+    data = read_toml_file(path, "suite", SuiteError)
+    unknown = set(data) - {"seeds", "ticks", "scenario", "variant"}
+    if unknown:
+        raise SuiteError(f"{path}: unknown key(s) {sorted(unknown)}")
+    seeds = data.get("seeds", [1])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
+        raise SuiteError(f"{path}: seeds must be a non-empty list of integers >= 0")
+    ticks = data.get("ticks", 3000)
+    if not isinstance(ticks, int) or ticks < 1:
+        raise SuiteError(f"{path}: ticks must be a positive integer")
+
+    def entries(key: str, fields: set[str]) -> list[dict[str, Any]]:
+        items = data.get(key, [])
+        if not isinstance(items, list) or not items:
+            raise SuiteError(f"{path}: needs at least one [[{key}]] table")
+        for k, item in enumerate(items):
+            extra = set(item) - fields
+            if extra or "name" not in item:
+                raise SuiteError(f"{path}: [[{key}]] #{k + 1}: needs 'name'; unknown key(s) {sorted(extra)}")
+            if not all(isinstance(s, str) for s in item.get("set", [])):
+                raise SuiteError(f"{path}: [[{key}]] {item['name']}: 'set' must be a list of strings")
+        return items
+
+    scenarios = tuple(
+        Scenario(str(s["name"]), (path.parent / str(s["config"])).resolve(), tuple(s.get("set", [])))
+        for s in entries("scenario", {"name", "config", "set"})
+    )
+    for s in scenarios:
+        if not s.config.is_file():
+            raise SuiteError(f"{path}: scenario {s.name}: config {s.config} not found")
+    variants = tuple(Variant(str(v["name"]), tuple(v.get("set", []))) for v in entries("variant", {"name", "set"}))
+    names = [v.name for v in variants]
+    if "alone" in names or len(set(names)) != len(names):
+        raise SuiteError(f"{path}: variant names must be distinct and not 'alone' (reserved)")
+    return Suite(tuple(seeds), ticks, scenarios, variants)
+
+
+def run_one(config: Path, overrides: list[str], seed: int, ticks: int) -> dict[str, Any]:
+    """One lockstep run in process; the summary fields the table needs."""
+    from agents.harness import InProcessTeam
+    from sim_server.sim import load_world
+
+    cfg = load_config(config, [*overrides, f"run.seed={seed}", "run.lockstep=true"])
+    team = InProcessTeam(cfg, load_world(cfg, config.parent), seed=seed)
+    connected = false_edges = 0
+    done_at = None
+    start = time.perf_counter()
+    tick = 0
+    for tick in range(1, ticks + 1):
+        entry = team.step()
+        connected += bool(entry.obs.truth.connected)
+        for tel in entry.telemetry:
+            false_edges += sum(1 for j, b in tel.beta.items() if b > 0 and not entry.obs.truth.los[tel.robot_id, j])
+        with_goals = [n for n in team.nodes if n.goals_total]
+        if with_goals and all(not n.goals for n in with_goals):
+            done_at = tick * cfg.run.dt_s
+            break
+    return {
+        "robots": cfg.robots.count,
+        "ticks": tick,
+        "connected_fraction": connected / max(tick, 1),
+        "collisions": team.sim.counters.collisions,
+        "false_edges": false_edges,
+        "goals_reached": sum(n.goals_reached for n in team.nodes),
+        "goals_total": sum(n.goals_total for n in team.nodes),
+        "done_at_s": done_at,
+        "guard_cuts": sum(n.guard_refusals for n in team.nodes),
+        "wall_s": round(time.perf_counter() - start, 2),
+    }
+
+
+def run_suite(path: Path, out: Path, only: str | None = None) -> list[dict[str, Any]]:
+    """Run every (scenario, variant, seed) of the suite; write summaries and the table."""
+    suite = load_suite(path)
+    rows: list[dict[str, Any]] = []
+    jobs = [(s, v) for s in suite.scenarios for v in (Variant("alone", ("robots.count=1",)), *suite.variants)]
+    jobs = [(s, v) for s, v in jobs if only is None or v.name in (only, "alone")]
+    total = len(jobs) * len(suite.seeds)
+    done = 0
+    started = time.monotonic()
+    for scenario, variant in jobs:
+        for seed in suite.seeds:
+            run_dir = out / scenario.name / variant.name / f"seed{seed}"
+            run_dir.mkdir(parents=True, exist_ok=True)
+            overrides = [*scenario.overrides, *variant.overrides]
+            try:
+                summary = run_one(scenario.config, overrides, seed, suite.ticks)
+                summary["status"] = "completed"
+            except (ConfigError, ValueError, OSError) as exc:
+                summary = {"status": "failed", "error": str(exc)}
+            summary.update(scenario=scenario.name, variant=variant.name, seed=seed, overrides=overrides)
+            (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            rows.append(summary)
+            done += 1
+            elapsed = time.monotonic() - started
+            log.info(
+                "[%d/%d] %s / %s / seed %d: %s  (eta %.0fs)", done, total, scenario.name, variant.name, seed,
+                _short(summary), elapsed / done * (total - done),
+            )
+    table = aggregate(rows)
+    write_table(table, out)
+    return table
+
+
+def _short(s: dict[str, Any]) -> str:
+    if s.get("status") != "completed":
+        return f"FAILED {s.get('error')}"
+    return (f"goals {s['goals_reached']}/{s['goals_total']} connected {s['connected_fraction']:.1%} "
+            f"collisions {s['collisions']} time {s['done_at_s']}")
+
+
+def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (scenario, variant): the runs' outcomes and the time against ``alone``."""
+    alone: dict[tuple[str, int], float] = {}
+    for r in rows:
+        if r["variant"] == "alone" and r.get("done_at_s"):
+            alone[(r["scenario"], r["seed"])] = float(r["done_at_s"])
+    out = []
+    keys = list(dict.fromkeys((r["scenario"], r["variant"]) for r in rows))
+    for scenario, variant in keys:
+        runs = [r for r in rows if r["scenario"] == scenario and r["variant"] == variant]
+        ok = [r for r in runs if r.get("status") == "completed"]
+        finished = [r for r in ok if r.get("done_at_s") is not None]
+        ratios = [r["done_at_s"] / alone[(scenario, r["seed"])] for r in finished if (scenario, r["seed"]) in alone]
+        conn = [r["connected_fraction"] for r in ok]
+        out.append({
+            "scenario": scenario,
+            "variant": variant,
+            "robots": ok[0]["robots"] if ok else None,
+            "runs": len(runs),
+            "failed": len(runs) - len(ok),
+            "all_goals": f"{len(finished)}/{len(runs)}",
+            "goals_reached": sum(r["goals_reached"] for r in ok),
+            "goals_total": sum(r["goals_total"] for r in ok),
+            "connected_mean": float(np.mean(conn)) if conn else None,
+            "connected_min": float(np.min(conn)) if conn else None,
+            "collisions": sum(r["collisions"] for r in ok),
+            "false_edges": sum(r["false_edges"] for r in ok),
+            "time_mean_s": float(np.mean([r["done_at_s"] for r in finished])) if finished else None,
+            "time_vs_alone_max": float(np.max(ratios)) if ratios else None,
+            "guard_cuts_mean": float(np.mean([r["guard_cuts"] for r in ok])) if ok else None,
+        })
+    return out
+
+
+def write_table(table: list[dict[str, Any]], out: Path) -> None:
+    """``table.csv`` and ``table.md`` in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    if not table:
+        return
+    with (out / "table.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    (out / "table.md").write_text(markdown(table))
+
+
+def markdown(table: list[dict[str, Any]]) -> str:
+    """The table as markdown."""
+    def fmt(v: Any, pct: bool = False) -> str:
+        if v is None:
+            return "-"
+        if pct:
+            return f"{v:.1%}"
+        return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+    head = ("| scenario | variant | N | all goals | goals | connected mean / min | collisions | false edges "
+            "| time [s] | time / alone (max) |")
+    lines = [head, "|" + "---|" * 10]
+    for r in table:
+        lines.append(
+            f"| {r['scenario']} | {r['variant']} | {fmt(r['robots'])} | {r['all_goals']} | "
+            f"{r['goals_reached']}/{r['goals_total']} | {fmt(r['connected_mean'], True)} / "
+            f"{fmt(r['connected_min'], True)} | {r['collisions']} | {r['false_edges']} | {fmt(r['time_mean_s'])} | "
+            f"{fmt(r['time_vs_alone_max'])} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,213 @@
+"""The ``realm`` controller's geometric parts: trails, a spanning tree to the leader, a step guard.
+
+Pure functions and small records, no I/O; ``agents.node`` wires them to messages.
+
+- **Tree.** Each robot's hop count to the leader (0 for the leader) is one more than the
+  smallest among its neighbours in the agents' own graph (beta_ij > 0); its *parent* is the
+  nearest such neighbour one hop closer. Hop counts and parents ride in the state messages,
+  so every robot knows its parent and its children from one-hop data only.
+- **Trail.** Every robot records its own path (a point every ``spacing_m``) and shares the
+  recent part. A follower steers toward the *oldest* point of its parent's trail that it can
+  see in its own visible region, that its disc can reach in a straight line (no scan return
+  near the segment) and that lies at least ``standoff_m`` from the parent; a pointer into the
+  trail only moves forward, so a follower never walks back.
+- **Guard.** A robot keeps the tree edges it is part of (to its parent and its children): a
+  step to p' is taken only if no return of its own scan lies inside the triangle (p, p', q_j)
+  and the segment p'-q_j keeps ``margin_m`` from every return (or no less than p-q_j had): an
+  obstacle on p'-q_j would be hit by some beam from p, so these returns are the only ones that
+  can block it. q_j must also stay within ``keep_range_m``, and the step keeps clear of every
+  neighbour and obstacle. Otherwise the step is halved, down to standing still. Both ends of a
+  tree edge guard it, each against the other's last reported position; with steps shorter
+  than the margin, the simultaneous moves of both ends stay covered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from realm_swarm.arraytypes import FloatArray, Vector
+
+
+@dataclass
+class Trail:
+    """A robot's own recent path [m; world]: ``points[k]`` has sequence number ``first_seq + k``."""
+
+    spacing_m: float = 0.25
+    capacity: int = 64
+    first_seq: int = 0
+    points: list[tuple[float, float]] = field(default_factory=list)
+
+    def record(self, position: Vector) -> None:
+        """Append ``position`` if it is ``spacing_m`` from the last point; drop the oldest past capacity."""
+        p = (float(position[0]), float(position[1]))
+        if self.points and np.hypot(p[0] - self.points[-1][0], p[1] - self.points[-1][1]) < self.spacing_m:
+            return
+        self.points.append(p)
+        if len(self.points) > self.capacity:
+            drop = len(self.points) - self.capacity
+            del self.points[:drop]
+            self.first_seq += drop
+
+    def array(self) -> FloatArray:
+        """The points as (K, 2)."""
+        return np.array(self.points, dtype=np.float64).reshape(-1, 2)
+
+
+def hop_count(is_leader: bool, neighbour_hops: dict[int, int]) -> int:
+    """0 for the leader, else 1 + the smallest known neighbour hop count (-1: no route to a leader)."""
+    if is_leader:
+        return 0
+    known = [h for h in neighbour_hops.values() if h >= 0]
+    return 1 + min(known) if known else -1
+
+
+def choose_parent(hops: int, neighbour_hops: dict[int, int], distances: dict[int, float]) -> int | None:
+    """The nearest neighbour one hop closer to the leader, if any."""
+    if hops <= 0:
+        return None
+    up = [j for j, h in neighbour_hops.items() if h == hops - 1]
+    return min(up, key=lambda j: (distances[j], j)) if up else None
+
+
+def _point_segment_distance(points: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    ab = b - a
+    denom = float(ab @ ab)
+    if denom == 0.0:
+        return np.asarray(np.linalg.norm(points - a, axis=1))
+    t = np.clip((points - a) @ ab / denom, 0.0, 1.0)
+    return np.asarray(np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
+
+
+def segment_clearance(obstacles: FloatArray, a: FloatArray, b: FloatArray) -> float:
+    """Distance [m] from the nearest obstacle point (M, 2) to the segment a-b (inf without points)."""
+    if obstacles.shape[0] == 0:
+        return float("inf")
+    return float(_point_segment_distance(obstacles, a, b).min())
+
+
+def any_in_triangle(obstacles: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray) -> bool:
+    """Whether some obstacle point lies strictly inside the triangle (a, b, c)."""
+    if obstacles.shape[0] == 0:
+        return False
+    cross = np.stack([
+        (v1[0] - v0[0]) * (obstacles[:, 1] - v0[1]) - (v1[1] - v0[1]) * (obstacles[:, 0] - v0[0])
+        for v0, v1 in ((a, b), (b, c), (c, a))
+    ])
+    return bool(np.any(np.all(cross > 0, axis=0) | np.all(cross < 0, axis=0)))
+
+
+def segment_reachable(obstacles: FloatArray, p: FloatArray, target: FloatArray, clearance_m: float) -> bool:
+    """Whether a disc can drive straight from p to ``target``: no obstacle point within ``clearance_m``."""
+    if obstacles.shape[0] == 0:
+        return True
+    return bool(_point_segment_distance(obstacles, p, target).min() >= clearance_m)
+
+
+def follow_target(
+    trail: FloatArray,
+    first_seq: int,
+    pointer: int,
+    parent: FloatArray,
+    position: FloatArray,
+    visible: np.ndarray,
+    obstacles: FloatArray,
+    standoff_m: float,
+    clearance_m: float,
+    reached_m: float = 0.3,
+) -> tuple[int, FloatArray] | None:
+    """(sequence number, point) of the trail point to steer to, or None.
+
+    ``visible`` (K,) says which trail points lie in the follower's own visible region.
+    The oldest point at or after ``pointer`` that is visible, straight-line reachable and
+    at least ``standoff_m`` from the parent wins; points within ``reached_m`` of the
+    follower count as passed.
+    """
+    k = trail.shape[0]
+    if k == 0:
+        return None
+    seqs = first_seq + np.arange(k)
+    near = np.linalg.norm(trail - position, axis=1) <= reached_m
+    passed = np.flatnonzero(near & (seqs >= pointer))
+    start = max(pointer, int(seqs[passed[-1]]) + 1) if passed.shape[0] else pointer
+    far_from_parent = np.linalg.norm(trail - parent, axis=1) >= standoff_m
+    for idx in np.flatnonzero((seqs >= start) & visible & far_from_parent):
+        if segment_reachable(obstacles, position, trail[idx], clearance_m):
+            return int(seqs[idx]), trail[idx]
+    return None
+
+
+@dataclass(frozen=True)
+class GuardParams:
+    """Tuning of the step guard."""
+
+    margin_m: float = 0.25
+    """Required obstacle clearance of a kept edge's triangle [m] (above the per-tick step)."""
+    keep_range_m: float = 9.5
+    """A kept neighbour must stay within this distance [m] (inside the comm weight's flat part)."""
+    robot_gap_m: float = 0.25
+    """Extra gap [m] kept between robot discs."""
+    wall_gap_m: float = 0.08
+    """Extra gap [m] kept between the robot's disc and any scan return."""
+
+
+def guard_step(
+    position: FloatArray,
+    step: FloatArray,
+    kept: list[FloatArray],
+    others: list[FloatArray],
+    obstacles: FloatArray,
+    radius_m: float,
+    params: GuardParams,
+) -> tuple[float, str]:
+    """The largest scale in (1, 1/2, 1/4, 1/8, 0) of ``step`` [m] that keeps every edge in ``kept``.
+
+    ``kept``: positions of the neighbours whose edges must hold; ``others``: every
+    neighbour (for the disc gap); ``obstacles`` (M, 2): own scan returns [m; world].
+    Returns (scale, reason the full step was refused or "").
+    """
+    def why_not(scale: float) -> str:
+        p_next = position + scale * step
+        for q in others:
+            if np.linalg.norm(p_next - q) < 2 * radius_m + params.robot_gap_m and np.linalg.norm(
+                p_next - q
+            ) < np.linalg.norm(position - q):
+                return "robot gap"
+        if obstacles.shape[0]:
+            d_next = float(np.linalg.norm(obstacles - p_next, axis=1).min())
+            d_now = float(np.linalg.norm(obstacles - position, axis=1).min())
+            if d_next < radius_m + params.wall_gap_m and d_next < d_now:
+                return "wall gap"
+        for q in kept:
+            now = float(np.linalg.norm(q - position))
+            after = float(np.linalg.norm(q - p_next))
+            if after > params.keep_range_m and after > now:
+                return "range"
+            # An obstacle on the new segment p'-q would be hit by some beam from p, so it is
+            # either a return inside the triangle (p, p', q) or near the segment itself.
+            if any_in_triangle(obstacles, position, p_next, q):
+                return "line of sight"
+            clear_next = segment_clearance(obstacles, p_next, q)
+            if clear_next < params.margin_m and clear_next < segment_clearance(obstacles, position, q):
+                return "line of sight"
+        return ""
+
+    first = why_not(1.0)
+    if not first:
+        return 1.0, ""
+    for scale in (0.5, 0.25, 0.125):
+        if not why_not(scale):
+            return scale, first
+    return 0.0, first
+
+
+def repulsion(position: FloatArray, others: list[FloatArray], reach_m: float, gain: float) -> FloatArray:
+    """Push [m/s] away from neighbours closer than ``reach_m``, growing linearly as they get closer."""
+    out = np.zeros(2)
+    for q in others:
+        d = position - q
+        dist = float(np.linalg.norm(d))
+        if 1e-9 < dist < reach_m:
+            out += gain * (1.0 - dist / reach_m) * d / dist
+    return out

@@ -1,0 +1,105 @@
+"""The realm controller's geometry: trails, the tree to the leader, the step guard."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from realm_swarm.follow import (
+    GuardParams,
+    Trail,
+    any_in_triangle,
+    choose_parent,
+    follow_target,
+    guard_step,
+    hop_count,
+    segment_clearance,
+)
+
+P = GuardParams()
+R = 0.3
+
+
+def wall(x0: float, y0: float, x1: float, y1: float, step: float = 0.05) -> np.ndarray:
+    """Scan-like returns along a segment."""
+    n = int(np.hypot(x1 - x0, y1 - y0) / step) + 1
+    return np.column_stack((np.linspace(x0, x1, n), np.linspace(y0, y1, n)))
+
+
+def test_trail_records_every_spacing_and_keeps_sequence_numbers_past_capacity():
+    t = Trail(spacing_m=0.5, capacity=4)
+    for x in np.arange(0.0, 5.0, 0.1):
+        t.record(np.array([x, 0.0]))
+    assert len(t.points) == 4
+    assert t.first_seq == 10 - 4 + 0  # points at 0, 0.5, ..., 4.5: 10 recorded, 6 dropped
+    assert t.points[-1][0] == 4.5
+
+
+def test_hops_and_parent_come_from_one_hop_neighbours():
+    assert hop_count(True, {1: 3}) == 0
+    assert hop_count(False, {1: 2, 2: 0, 3: -1}) == 1
+    assert hop_count(False, {1: -1}) == -1
+    assert choose_parent(2, {1: 1, 2: 1, 3: 2}, {1: 5.0, 2: 3.0, 3: 1.0}) == 2
+    assert choose_parent(0, {1: 1}, {1: 1.0}) is None
+    assert choose_parent(3, {1: 1}, {1: 1.0}) is None
+
+
+def test_segment_and_triangle_tests():
+    pts = np.array([[1.0, 0.2], [5.0, 5.0]])
+    assert segment_clearance(pts, np.array([0.0, 0.0]), np.array([2.0, 0.0])) == np.float64(0.2)
+    assert any_in_triangle(pts, np.array([0.0, 0.0]), np.array([2.0, 0.0]), np.array([1.0, 1.0]))
+    assert not any_in_triangle(pts, np.array([0.0, 0.0]), np.array([2.0, 0.0]), np.array([1.0, -1.0]))
+    assert segment_clearance(np.zeros((0, 2)), np.zeros(2), np.ones(2)) == float("inf")
+
+
+def test_follower_takes_the_oldest_visible_reachable_point_and_never_goes_back():
+    # Parent went east along y = 0 then north round a corner at x = 5; the follower is at (1, 0).
+    trail = np.array([[x, 0.0] for x in np.arange(0.0, 5.01, 0.5)] + [[5.0, y] for y in np.arange(0.5, 3.01, 0.5)])
+    parent = trail[-1]
+    me = np.array([1.0, 0.0])
+    # The corner block (x < 4.6, y > 0.4) hides the northern leg from the follower.
+    visible = ~((trail[:, 1] > 0.4) & (trail[:, 0] > 4.9))
+    corner = np.zeros((0, 2))
+    seq, point = follow_target(trail, 100, -1, parent, me, visible, corner, 1.0, 0.4)
+    # Points within 0.3 m of the follower (x = 1.0) count as passed; 0.0 and 0.5 are behind it.
+    assert seq == 103 and np.allclose(point, [1.5, 0.0])
+    # The pointer only moves forward.
+    seq2, _ = follow_target(trail, 100, 106, parent, me, visible, corner, 1.0, 0.4)
+    assert seq2 == 106
+    # A return within the disc's clearance of the straight line blocks every point along it:
+    # the follower gets no target (and waits) rather than scraping the obstacle.
+    assert follow_target(trail, 100, -1, parent, me, visible, np.array([[1.6, 0.3]]), 1.0, 0.4) is None
+    # A return 0.5 m off the line blocks nothing.
+    assert follow_target(trail, 100, -1, parent, me, visible, np.array([[1.6, 0.5]]), 1.0, 0.4)[0] == 103
+    # Nothing visible far enough from the parent: no target.
+    assert follow_target(trail, 100, -1, parent, me, np.zeros(len(trail), bool), corner, 1.0, 0.4) is None
+
+
+def test_guard_refuses_a_step_that_puts_a_wall_between_the_robot_and_a_kept_neighbour():
+    # The robot at (0, 0) sees its child at (0, -4); a wall corner at (0.5, -2): walls along x = 0.5
+    # for y < -2. Stepping east (+x) would put the corner between them.
+    walls = wall(0.5, -2.0, 0.5, -6.0)
+    me = np.array([0.0, 0.0])
+    child = np.array([0.0, -4.0])
+    scale, why = guard_step(me, np.array([1.2, 0.0]), [child], [child], walls, R, P)
+    assert scale < 1.0 and why == "line of sight"
+    # Check the verdict geometrically: after the allowed step the segment to the child is clear.
+    after = me + scale * np.array([1.2, 0.0])
+    assert segment_clearance(walls, after, child) > 0.0
+    # Stepping north (away from the corner) is fine.
+    assert guard_step(me, np.array([0.0, 0.1]), [child], [child], walls, R, P) == (1.0, "")
+
+
+def test_guard_keeps_range_and_disc_gaps():
+    me = np.array([0.0, 0.0])
+    far = np.array([-9.45, 0.0])
+    scale, why = guard_step(me, np.array([0.1, 0.0]), [far], [far], np.zeros((0, 2)), R, P)
+    assert why == "range" and scale < 1.0
+    near = np.array([0.9, 0.0])
+    scale, why = guard_step(me, np.array([0.1, 0.0]), [], [near], np.zeros((0, 2)), R, P)
+    assert why == "robot gap" and scale < 1.0
+    # Moving away from a close robot is always allowed.
+    assert guard_step(me, np.array([-0.1, 0.0]), [], [near], np.zeros((0, 2)), R, P) == (1.0, "")
+    # A wall too close ahead stops the step; backing off is allowed.
+    w = np.array([[0.45, 0.0]])
+    assert guard_step(me, np.array([0.1, 0.0]), [], [], w, R, P)[1] == "wall gap"
+    assert guard_step(me, np.array([-0.1, 0.0]), [], [], w, R, P) == (1.0, "")
