@@ -14,6 +14,7 @@ of this sees them.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 import zlib
@@ -30,12 +31,12 @@ from realm_swarm.estimator import EstimatorVars, FiedlerEstimator
 from realm_swarm.follow import (
     GuardParams,
     Trail,
-    choose_parent,
     follow_target,
     guard_step,
-    hop_count,
     repulsion,
     segment_clearance,
+    slide_along_walls,
+    slide_past,
 )
 from realm_swarm.frames import rot2
 from realm_swarm.messages import CmdVel, Links, Odom, Scan
@@ -102,6 +103,7 @@ class AgentNode:
         """Own scan returns [m; world] (robot hits and no-return beams left out)."""
         self.trail = Trail()
         self.hops = -1
+        self.route_cost = -1.0
         self.parent = -1
         self.trail_ptr = -1
         self.started = False
@@ -111,6 +113,7 @@ class AgentNode:
         self.guard = GuardParams()
         self.last_guard = ""
         self._last_parent: State | None = None
+        self._slide_sides: dict[int, float] = {}
 
     # ---- inputs -------------------------------------------------------------------------
     def on_links(self, links: Links) -> None:
@@ -227,7 +230,8 @@ class AgentNode:
             self.robot_id, max(self.tick, 0), self.t_s, float(self.position[0]), float(self.position[1]), self.yaw,
             self.region.to_bytes(), min(max(gamma, 0.0), 1.0), self.role, self.goal_distance(),
             self.estimator.lambda2, self.estimator.trusted, self.estimator.vars() if self.pipelined else None,
-            self.hops, self.parent, self.trail.first_seq, self.trail.array().astype("<f4").tobytes(),
+            self.hops, self.route_cost, self.parent, self.trail.first_seq,
+            self.trail.array().astype("<f4").tobytes(),
         )
 
     def fresh_peers(self) -> dict[int, _Peer]:
@@ -236,12 +240,19 @@ class AgentNode:
         return {j: p for j, p in self.peers.items() if self.tick - p.received_tick <= max_age and j in self.alive}
 
     def prepare_edges(self) -> None:
-        """Compute this tick's A_ij row and its gradient from own sensing and fresh neighbours."""
+        """Compute this tick's A_ij row and its gradient from own sensing and current neighbours.
+
+        Only neighbours heard in this exchange count (their state of this tick in the sync
+        exchange, of the previous tick when pipelined or in real time): a robot the radio
+        stopped hearing is no longer linked, and an older state would place it where it was
+        (measured: false edges from states kept for up to ``stale_s`` after LoS broke).
+        """
         self.row = None
         self.row_ids = []
         if self.region is None or self.position is None:
             return
-        peers = self.fresh_peers()
+        max_age = 0 if (self.cfg.run.lockstep and not self.pipelined) else 1
+        peers = {j: p for j, p in self.fresh_peers().items() if self.tick - p.state.tick <= max_age}
         ids = sorted(j for j, p in peers.items() if np.hypot(*(self.position - [p.state.x_m, p.state.y_m])) > 0)
         nbs = [
             Neighbour(
@@ -250,7 +261,21 @@ class AgentNode:
             )
             for j in ids
         ]
-        self.row = edge_row(self.position, rot2(self.yaw), self.region, nbs, self.cfg.edges, self.nearest_obstacle)
+        row = edge_row(self.position, rot2(self.yaw), self.region, nbs, self.cfg.edges, self.nearest_obstacle)
+        if self.cfg.agent.los_gate and ids:
+            # The visible region is a polygon through the scan's returns: a neighbour just behind
+            # a corner can fall in the sliver between the beam that hit the corner and the next
+            # one (measured: false edges while rounding corners). A return of the own scan next
+            # to the segment means the corner is in the way: no edge.
+            blocked = np.array([
+                segment_clearance(self.obstacles, self.position, nb.position) < TREE_CLEARANCE_M for nb in nbs
+            ])
+            if blocked.any():
+                keep = ~blocked
+                row = dataclasses.replace(
+                    row, weight=row.weight * keep, gradient=row.gradient * keep[:, None], beta=row.beta * keep
+                )
+        self.row = row
         self.row_ids = ids
         self._weights()  # this tick's row goes out with the estimator variables from now on
 
@@ -333,8 +358,15 @@ class AgentNode:
                     u_c = connectivity_velocity(grad, lam, self.cfg.agent.lambda2_min)
             if self.cfg.agent.controller == "paper":
                 u_n = self._navigation()
-        # A robot alone has no line of sight to keep: nothing to wait for.
-        self.started = self.started or trusted or len(self.alive) == 1
+        # A robot alone has no line of sight to keep: nothing to wait for. realm also starts,
+        # without u_c, once the estimate has failed to become trusted for start_wait_s (a
+        # crowded start can weigh the graph down to lambda2 ~ 1e-3, where power iteration
+        # takes minutes) and the robot knows its route to the leader: the guard keeps the tree.
+        waited = self.cfg.agent.controller == "realm" and self.t_s >= self.cfg.agent.start_wait_s and self.hops >= 0
+        if waited and not self.started and not trusted:
+            log.warning("robot %d: estimate not trusted after %.1fs; moving on the guard alone (u_c off)",
+                        self.robot_id, self.t_s)
+        self.started = self.started or trusted or len(self.alive) == 1 or waited
         if self.cfg.agent.controller == "realm":
             u, u_n = self._realm_command(u_c, trusted)
         else:
@@ -347,7 +379,8 @@ class AgentNode:
         beta = {j: float(b) for j, b in zip(self.row_ids, self.row.beta, strict=True)} if self.row else {}
         tel = Telemetry(
             self.robot_id, max(self.tick, 0), self.t_s, est.lambda2, float(np.clip(est.v2, -1.0, 1.0)), est.trusted,
-            row, beta, float(np.linalg.norm(u_c)), float(np.linalg.norm(u_n)), self.step_ms, self.role,
+            row, beta, min(float(np.linalg.norm(u_c)), 1e6), min(float(np.linalg.norm(u_n)), 1e6), self.step_ms,
+            self.role,
             self.invalid_messages, 0, self.goals_reached, self.goals_total, len(self.goals), self.guard_refusals,
         )
         return cmd, tel
@@ -370,10 +403,21 @@ class AgentNode:
             u_n = self._navigation() * (a.k_n_leader if self.role == "leader" else 1.0)
         else:
             u_n = self._follow(peers) if a.follow else np.zeros(2)
-        others = [np.array([q.state.x_m, q.state.y_m]) for q in peers.values()]
+        near = {j: np.array([q.state.x_m, q.state.y_m]) for j, q in peers.items()}
+        others = list(near.values())
+        u_n = slide_past(p, u_n, near, self.obstacles, 2 * self.cfg.robots.radius_m + 0.6, self._slide_sides)
+        self._slide_sides = {j: v for j, v in self._slide_sides.items() if j in near and np.linalg.norm(
+            near[j] - p) < 2 * self.cfg.robots.radius_m + 1.0}
         u_n = u_n + repulsion(p, others, reach_m=2 * self.cfg.robots.radius_m + 0.5, gain=0.5)
-        u = combine_command(u_c, u_n, a.k_c if trusted else 0.0, 1.0, self.cfg.robots.u_max_mps)
-        kept = [np.array([peers[j].state.x_m, peers[j].state.y_m]) for j in self._kept(peers)]
+        u_n = slide_along_walls(p, u_n, self.obstacles, self.cfg.robots.radius_m + 0.25)
+        # u_c only nudges: near walls 1 / (lambda2 - lambda2_min)^2 can be large and would
+        # override the navigation (robots dithered in place in a 2.5 m maze corridor).
+        push = a.k_c * u_c if trusted else np.zeros(2)
+        norm = float(np.linalg.norm(push))
+        if norm > a.uc_max_mps:
+            push = push * (a.uc_max_mps / norm)
+        u = combine_command(push, u_n, 1.0, 1.0, self.cfg.robots.u_max_mps)
+        kept = self._kept(peers)
         scale, why = 1.0, ""
         if a.guard:
             scale, why = guard_step(p, u * self.cfg.run.dt_s, kept, others, self.obstacles,
@@ -406,28 +450,47 @@ class AgentNode:
         return out
 
     def _update_tree(self) -> None:
+        """Parent = the seen neighbour with the cheapest route to the leader (edge cost d^2).
+
+        Squared lengths make chains: a robot behind another attaches to it rather than to a
+        leader far ahead, so every kept edge is short. Split horizon (a neighbour that follows
+        us is not our route) and a bound on hops (counting to infinity ends as "no route").
+        """
         linked = self._linked()
         peers = self.fresh_peers()
-        # Split horizon: a neighbour that follows us cannot be our way to the leader; and no
-        # route is longer than the team (counting to infinity ends as "no route").
-        nh = {j: peers[j].state.hops for j in linked if peers[j].state.parent != self.robot_id}
-        hops = hop_count(self.role == "leader" and self.goal is not None, nh)
-        self.hops = hops if hops < len(self.alive) else -1
-        parent = choose_parent(self.hops, nh, linked)
-        new_parent = -1 if parent is None else parent
-        if new_parent != self.parent:
+        if self.role == "leader" and self.goal is not None:
+            cost, parent, hops = 0.0, -1, 0
+        else:
+            cost, parent, hops = -1.0, -1, -1
+            for j, d in sorted(linked.items()):
+                st = peers[j].state
+                if st.parent == self.robot_id or st.route_cost < 0 or st.hops < 0:
+                    continue
+                c = st.route_cost + d * d
+                if cost < 0 or c < cost:
+                    cost, parent, hops = c, j, st.hops + 1
+            if hops >= len(self.alive):
+                cost, parent, hops = -1.0, -1, -1
+        self.hops, self.route_cost = hops, cost
+        if parent != self.parent:
             self.trail_ptr = -1  # a new parent's trail: start from its oldest point
-            if new_parent == -1 and self.parent in peers:
+            if parent == -1 and self.parent in peers:
                 log.info("robot %d: lost its parent %d; retracing its trail", self.robot_id, self.parent)
-            self.parent = new_parent
+            self.parent = parent
         if self.parent in peers:
             self._last_parent = peers[self.parent].state
 
-    def _kept(self, peers: dict[int, _Peer]) -> list[int]:
-        """Tree edges this robot guards: to its parent and to every neighbour that follows it."""
-        kept = [j for j, q in peers.items() if q.state.parent == self.robot_id]
+    def _kept(self, peers: dict[int, _Peer]) -> list[tuple[FloatArray, float]]:
+        """Tree edges this robot guards, with the clearance each needs.
+
+        Edges to its children get the full margin; the edge to its parent a small one: the
+        child catching up along the parent's trail is how a waiting chain gets moving again.
+        """
+        kept = [(np.array([q.state.x_m, q.state.y_m]), self.guard.margin_m)
+                for q in peers.values() if q.state.parent == self.robot_id]
         if self.parent in peers:
-            kept.append(self.parent)
+            q = peers[self.parent].state
+            kept.append((np.array([q.x_m, q.y_m]), self.guard.parent_margin_m))
         return kept
 
     def _follow(self, peers: dict[int, _Peer]) -> FloatArray:

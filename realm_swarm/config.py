@@ -226,10 +226,18 @@ class AgentConfig:
     controller: str = "realm"
     """``realm`` (trail-following followers, a step guard on the tree edges to the leader, plus
     k_c u_c) or ``paper`` (the printed method: k_c u_c + k_n u_n with role-based k_n)."""
-    standoff_m: float = 1.0
+    standoff_m: float = 0.7
     """realm: a follower steers to its parent's trail no closer than this to the parent [m]."""
     follow_speed_mps: float = 0.8
     """realm: a follower's speed toward its trail point [m/s] (above nav_speed_mps: it catches up)."""
+    start_wait_s: float = 5.0
+    """realm: sim time [s] after which a robot with a route to the leader starts even if its
+    estimate was never trusted (u_c stays off until it is)."""
+    los_gate: bool = True
+    """An edge needs, besides beta_ij > 0, no own scan return within 0.1 m of the segment to the
+    neighbour (removes the visible region's false positives at corners)."""
+    uc_max_mps: float = 0.3
+    """realm: bound on |k_c u_c| [m/s]: the connectivity velocity nudges, the guard keeps the edges."""
     guard: bool = True
     """realm: the step guard on the tree edges (off only for the ablation)."""
     follow: bool = True
@@ -246,6 +254,8 @@ class AgentConfig:
             raise ConfigError(f"agent.controller: must be 'realm' or 'paper', got {self.controller!r}")
         _positive("agent.standoff_m", self.standoff_m)
         _positive("agent.follow_speed_mps", self.follow_speed_mps)
+        _positive("agent.uc_max_mps", self.uc_max_mps, allow_zero=True)
+        _positive("agent.start_wait_s", self.start_wait_s, allow_zero=True)
         if self.exchange not in ("auto", "sync", "pipelined"):
             raise ConfigError(f"agent.exchange: must be 'auto', 'sync' or 'pipelined', got {self.exchange!r}")
         _positive("agent.peer_wait_s", self.peer_wait_s, allow_zero=True)

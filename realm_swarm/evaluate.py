@@ -142,12 +142,18 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int) -> dict[s
     }
 
 
-def run_suite(path: Path, out: Path, only: str | None = None) -> list[dict[str, Any]]:
+def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] | None = None) -> list[dict[str, Any]]:
     """Run every (scenario, variant, seed) of the suite; write summaries and the table."""
     suite = load_suite(path)
+    if seeds:
+        suite = Suite(tuple(seeds), suite.ticks, suite.scenarios, suite.variants)
     rows: list[dict[str, Any]] = []
     jobs = [(s, v) for s in suite.scenarios for v in (Variant("alone", ("robots.count=1",)), *suite.variants)]
-    jobs = [(s, v) for s, v in jobs if only is None or v.name in (only, "alone")]
+    wanted = None if only is None else {*only.split(","), "alone"}
+    unknown = set() if wanted is None else wanted - {v.name for v in suite.variants} - {"alone"}
+    if unknown:
+        raise SuiteError(f"{path}: no variant(s) {sorted(unknown)} in the suite")
+    jobs = [(s, v) for s, v in jobs if wanted is None or v.name in wanted]
     total = len(jobs) * len(suite.seeds)
     done = 0
     started = time.monotonic()

@@ -143,7 +143,9 @@ class GuardParams:
     """Tuning of the step guard."""
 
     margin_m: float = 0.25
-    """Required obstacle clearance of a kept edge's triangle [m] (above the per-tick step)."""
+    """Obstacle clearance [m] a robot keeps on the edges to its children (above the per-tick step)."""
+    parent_margin_m: float = 0.1
+    """...and on the edge to its parent, which it may thin down to this while catching up."""
     keep_range_m: float = 9.5
     """A kept neighbour must stay within this distance [m] (inside the comm weight's flat part)."""
     robot_gap_m: float = 0.25
@@ -155,7 +157,7 @@ class GuardParams:
 def guard_step(
     position: FloatArray,
     step: FloatArray,
-    kept: list[FloatArray],
+    kept: list[tuple[FloatArray, float]],
     others: list[FloatArray],
     obstacles: FloatArray,
     radius_m: float,
@@ -163,7 +165,7 @@ def guard_step(
 ) -> tuple[float, str]:
     """The largest scale in (1, 1/2, 1/4, 1/8, 0) of ``step`` [m] that keeps every edge in ``kept``.
 
-    ``kept``: positions of the neighbours whose edges must hold; ``others``: every
+    ``kept``: (position, clearance [m]) of the neighbours whose edges must hold; ``others``: every
     neighbour (for the disc gap); ``obstacles`` (M, 2): own scan returns [m; world].
     Returns (scale, reason the full step was refused or "").
     """
@@ -179,7 +181,7 @@ def guard_step(
             d_now = float(np.linalg.norm(obstacles - position, axis=1).min())
             if d_next < radius_m + params.wall_gap_m and d_next < d_now:
                 return "wall gap"
-        for q in kept:
+        for q, margin in kept:
             now = float(np.linalg.norm(q - position))
             after = float(np.linalg.norm(q - p_next))
             if after > params.keep_range_m and after > now:
@@ -189,7 +191,7 @@ def guard_step(
             if any_in_triangle(obstacles, position, p_next, q):
                 return "line of sight"
             clear_next = segment_clearance(obstacles, p_next, q)
-            if clear_next < params.margin_m and clear_next < segment_clearance(obstacles, position, q):
+            if clear_next < margin and clear_next < segment_clearance(obstacles, position, q):
                 return "line of sight"
         return ""
 
@@ -210,4 +212,67 @@ def repulsion(position: FloatArray, others: list[FloatArray], reach_m: float, ga
         dist = float(np.linalg.norm(d))
         if 1e-9 < dist < reach_m:
             out += gain * (1.0 - dist / reach_m) * d / dist
+    return out
+
+
+def slide_past(
+    position: FloatArray,
+    u: FloatArray,
+    others: dict[int, FloatArray],
+    obstacles: FloatArray,
+    reach_m: float,
+    sides: dict[int, float],
+) -> FloatArray:
+    """Turn a velocity that runs into a close robot into one that goes round it.
+
+    For the nearest neighbour within ``reach_m`` that ``u`` [m/s] heads into, the component
+    toward it is replaced by a sideways one of the same speed; the side is the one with more
+    room in the robot's own scan, and sticks (``sides``, by neighbour id) so the robot does not
+    dither in the middle of a corridor. Other velocities pass unchanged.
+    """
+    speed = float(np.linalg.norm(u))
+    if speed < 1e-9:
+        return u
+    best = None
+    for j, q in others.items():
+        d = q - position
+        dist = float(np.linalg.norm(d))
+        if 1e-9 < dist < reach_m and float(u @ d) > 0.0 and (best is None or dist < best[1]):
+            best = (j, dist, d / dist)
+    if best is None:
+        return u
+    j, _, e = best
+    side = np.array([-e[1], e[0]])
+    if j not in sides:
+        sign = 1.0
+        rel = obstacles - position
+        level = rel[np.abs(rel @ e) < 1.0] if rel.shape[0] else rel
+        if level.shape[0]:
+            along = level @ side
+            plus = float(np.min(along[along > 0], initial=np.inf))
+            minus = float(np.min(-along[along < 0], initial=np.inf))
+            sign = 1.0 if plus >= minus else -1.0
+        sides[j] = sign
+    tangential = u - float(u @ e) * e
+    out: FloatArray = tangential + sides[j] * max(speed - float(np.linalg.norm(tangential)), 0.0) * side
+    return out
+
+
+def slide_along_walls(position: FloatArray, u: FloatArray, obstacles: FloatArray, reach_m: float) -> FloatArray:
+    """Remove the part of ``u`` [m/s] that heads into scan returns closer than ``reach_m``.
+
+    What is left runs along the wall, so a robot pressed against a corner by its goal
+    direction slides round it instead of stopping at the guard's wall gap.
+    """
+    if obstacles.shape[0] == 0:
+        return u
+    rel = obstacles - position
+    dist = np.linalg.norm(rel, axis=1)
+    close = np.flatnonzero(dist < reach_m)
+    out = u.copy()
+    for k in close[np.argsort(dist[close])][:8]:
+        e = rel[k] / max(dist[k], 1e-9)
+        into = float(out @ e)
+        if into > 0.0:
+            out = out - into * e
     return out

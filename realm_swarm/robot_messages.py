@@ -46,7 +46,9 @@ class State:
     est: EstimatorVars | None = None
     """The estimator variables for the next round (pipelined exchange), or None."""
     hops: int = -1
-    """Hops to the leader in the agents' graph (0: the leader; -1: no route known)."""
+    """Hops to the leader along the tree (0: the leader; -1: no route known)."""
+    route_cost: float = -1.0
+    """Cost of the route to the leader, sum of squared edge lengths [m^2] (-1: none)."""
     parent: int = -1
     """The neighbour this robot follows toward the leader (-1: none)."""
     trail_seq: int = 0
@@ -102,6 +104,7 @@ class State:
             get_bool(k, d, "trusted"),
             None if d.get("est") is None else _parse_vars(f"{k}.est", d["est"]),
             get_int(k, d, "hops", -1, MAX_ROBOTS),
+            get_float(k, d, "route_cost", -1.0, 1e9),
             get_int(k, d, "parent", -1, MAX_ROBOTS - 1),
             get_int(k, d, "trail_seq", 0, 2**62),
             _trail_bytes(k, d.get("trail")),

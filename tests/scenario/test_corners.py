@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from agents.harness import InProcessTeam
 from realm_swarm.config import load_config
@@ -46,3 +47,30 @@ def test_the_printed_controller_stalls_on_the_same_route():
     team, _, disconnected, _ = run('agent.controller="paper"', "agent.nav_speed_mps=0.5", ticks=600)
     assert team.nodes[0].goals_reached <= 2
     assert disconnected == 0
+
+
+MAPS = Path(__file__).resolve().parents[3] / "shared" / "maps"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def run_route(name: str, ticks: int, *overrides: str) -> tuple[InProcessTeam, int, int]:
+    path = CONFIGS / name
+    cfg = load_config(path, list(overrides))
+    team = InProcessTeam(cfg, load_world(cfg, path.parent), seed=cfg.run.seed)
+    disconnected = 0
+    for tick in range(ticks):
+        entry = team.step()
+        disconnected += not entry.obs.truth.connected
+        if not team.nodes[0].goals:
+            return team, tick + 1, disconnected
+    return team, ticks, disconnected
+
+
+@pytest.mark.skipif(not MAPS.is_dir(), reason="../shared/maps is not next to the repository")
+@pytest.mark.parametrize(("config", "goals"), [("house_route.toml", 4), ("maze_route.toml", 12)])
+def test_the_team_rounds_the_corners_of_real_maps(config, goals):
+    team, ticks, disconnected = run_route(config, 1500)
+    assert team.nodes[0].goals_reached == goals and not team.nodes[0].goals
+    assert disconnected == 0 and team.sim.counters.collisions == 0
+    _, alone, _ = run_route(config, 1500, "robots.count=1")
+    assert ticks <= 2 * alone

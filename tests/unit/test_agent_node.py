@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -109,3 +111,16 @@ def test_pipelined_exchange_converges_to_the_weighted_lambda2_of_a_still_team():
     for tel in entry.telemetry:
         assert tel.lambda2_est == pytest.approx(entry.weighted_lambda2, rel=1e-3)
     assert all(n.est_missing == 0 for n in t.nodes)  # every previous state was in
+
+
+def test_a_neighbour_not_heard_this_tick_gives_no_edge():
+    """The radio drops a robot out of LoS; its last state must not keep the edge alive."""
+    t = team("run.lockstep=true")
+    for _ in range(3):
+        t.step()
+    node = t.nodes[0]
+    assert set(node.row_ids) == {1, 2, 3}
+    stale = node.peers[3]
+    node.peers[3] = dataclasses.replace(stale, state=dataclasses.replace(stale.state, tick=stale.state.tick - 2))
+    node.prepare_edges()
+    assert 3 not in node.row_ids and set(node.row_ids) == {1, 2}

@@ -80,19 +80,19 @@ def test_guard_refuses_a_step_that_puts_a_wall_between_the_robot_and_a_kept_neig
     walls = wall(0.5, -2.0, 0.5, -6.0)
     me = np.array([0.0, 0.0])
     child = np.array([0.0, -4.0])
-    scale, why = guard_step(me, np.array([1.2, 0.0]), [child], [child], walls, R, P)
+    scale, why = guard_step(me, np.array([1.2, 0.0]), [(child, 0.25)], [child], walls, R, P)
     assert scale < 1.0 and why == "line of sight"
     # Check the verdict geometrically: after the allowed step the segment to the child is clear.
     after = me + scale * np.array([1.2, 0.0])
     assert segment_clearance(walls, after, child) > 0.0
     # Stepping north (away from the corner) is fine.
-    assert guard_step(me, np.array([0.0, 0.1]), [child], [child], walls, R, P) == (1.0, "")
+    assert guard_step(me, np.array([0.0, 0.1]), [(child, 0.25)], [child], walls, R, P) == (1.0, "")
 
 
 def test_guard_keeps_range_and_disc_gaps():
     me = np.array([0.0, 0.0])
     far = np.array([-9.45, 0.0])
-    scale, why = guard_step(me, np.array([0.1, 0.0]), [far], [far], np.zeros((0, 2)), R, P)
+    scale, why = guard_step(me, np.array([0.1, 0.0]), [(far, 0.25)], [far], np.zeros((0, 2)), R, P)
     assert why == "range" and scale < 1.0
     near = np.array([0.9, 0.0])
     scale, why = guard_step(me, np.array([0.1, 0.0]), [], [near], np.zeros((0, 2)), R, P)
@@ -103,3 +103,30 @@ def test_guard_keeps_range_and_disc_gaps():
     w = np.array([[0.45, 0.0]])
     assert guard_step(me, np.array([0.1, 0.0]), [], [], w, R, P)[1] == "wall gap"
     assert guard_step(me, np.array([-0.1, 0.0]), [], [], w, R, P) == (1.0, "")
+
+
+def test_slide_past_turns_a_head_on_velocity_sideways_and_keeps_the_side():
+    from realm_swarm.follow import slide_past
+
+    sides: dict[int, float] = {}
+    me = np.array([0.0, 0.0])
+    blocker = {7: np.array([0.0, 0.8])}
+    walls = wall(-1.5, -2.0, -1.5, 2.0)  # a wall on the left: go right
+    u = slide_past(me, np.array([0.0, 0.5]), blocker, walls, 1.2, sides)
+    assert u[1] == 0.0 and u[0] > 0.4
+    assert sides == {7: -1.0} or sides == {7: 1.0}
+    again = slide_past(me, np.array([0.0, 0.5]), blocker, wall(1.5, -2.0, 1.5, 2.0), 1.2, sides)
+    np.testing.assert_allclose(again, u)  # sticky: the side does not flip with the room
+    # Moving away from the blocker, or with nobody near, passes unchanged.
+    np.testing.assert_allclose(slide_past(me, np.array([0.0, -0.5]), blocker, walls, 1.2, {}), [0.0, -0.5])
+    np.testing.assert_allclose(slide_past(me, np.array([0.0, 0.5]), {}, walls, 1.2, {}), [0.0, 0.5])
+
+
+def test_slide_along_walls_drops_only_the_part_into_the_wall():
+    from realm_swarm.follow import slide_along_walls
+
+    me = np.array([0.0, 0.0])
+    w = wall(-2.0, 0.4, 2.0, 0.4)  # a wall 0.4 m ahead (+y)
+    u = slide_along_walls(me, np.array([0.3, 0.4]), w, 0.55)
+    assert u[1] <= 0.0 and u[0] > 0.2  # nothing left into the wall; it runs along it
+    np.testing.assert_allclose(slide_along_walls(me, np.array([0.3, -0.4]), w, 0.55), [0.3, -0.4])
