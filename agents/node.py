@@ -23,21 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.realm_control import TREE_CLEARANCE_M, RealmControl
 from realm_swarm.arraytypes import FloatArray, Vector
 from realm_swarm.config import Config
 from realm_swarm.connectivity import combine_command, connectivity_velocity, lambda2_gradient
 from realm_swarm.edges import EdgeRow, Neighbour, edge_row
 from realm_swarm.estimator import EstimatorVars, FiedlerEstimator
-from realm_swarm.follow import (
-    GuardParams,
-    Trail,
-    follow_target,
-    guard_step,
-    repulsion,
-    segment_clearance,
-    slide_along_walls,
-    slide_past,
-)
+from realm_swarm.follow import segment_clearance
 from realm_swarm.frames import rot2
 from realm_swarm.messages import CmdVel, Links, Odom, Scan
 from realm_swarm.radio import RadioFilter
@@ -45,10 +37,6 @@ from realm_swarm.robot_messages import Est, Goal, Role, State, Telemetry
 from realm_swarm.visibility import VisibleRegion
 
 log = logging.getLogger("realm.agent")
-
-TREE_CLEARANCE_M = 0.1
-"""realm: a neighbour is in the robot's own line of sight when no scan return is this close to the segment."""
-
 
 @dataclass
 class _Peer:
@@ -101,19 +89,9 @@ class AgentNode:
         # realm controller
         self.obstacles = np.zeros((0, 2))
         """Own scan returns [m; world] (robot hits and no-return beams left out)."""
-        self.trail = Trail()
-        self.hops = -1
-        self.route_cost = -1.0
-        self.parent = -1
-        self.trail_ptr = -1
         self.started = False
         """The estimate has been trusted once (the cold start is over)."""
-        self.guard_refusals = 0
-        """Ticks in which the guard cut the wanted step."""
-        self.guard = GuardParams()
-        self.last_guard = ""
-        self._last_parent: State | None = None
-        self._slide_sides: dict[int, float] = {}
+        self.realm = RealmControl(self)
 
     # ---- inputs -------------------------------------------------------------------------
     def on_links(self, links: Links) -> None:
@@ -142,7 +120,7 @@ class AgentNode:
             world_angle = scan.angles_rad[real] + self.yaw
             r = scan.ranges_m[real]
             self.obstacles = self.position + np.column_stack((r * np.cos(world_angle), r * np.sin(world_angle)))
-            self.trail.record(self.position)
+            self.realm.trail.record(self.position)
         if real.any() and self.position is not None:
             k = int(np.argmin(np.where(real, scan.ranges_m, np.inf)))
             a = scan.angles_rad[k] + self.yaw
@@ -211,6 +189,11 @@ class AgentNode:
 
     # ---- outputs ------------------------------------------------------------------------
     @property
+    def guard_refusals(self) -> int:
+        """realm: ticks in which the step guard cut the wanted step."""
+        return int(self.realm.guard_refusals)
+
+    @property
     def goal(self) -> Goal | None:
         """The current goal, if any."""
         return self.goals[0].goal if self.goals else None
@@ -230,8 +213,8 @@ class AgentNode:
             self.robot_id, max(self.tick, 0), self.t_s, float(self.position[0]), float(self.position[1]), self.yaw,
             self.region.to_bytes(), min(max(gamma, 0.0), 1.0), self.role, self.goal_distance(),
             self.estimator.lambda2, self.estimator.trusted, self.estimator.vars() if self.pipelined else None,
-            self.hops, self.route_cost, self.parent, self.trail.first_seq,
-            self.trail.array().astype("<f4").tobytes(),
+            self.realm.hops, self.realm.route_cost, self.realm.parent, self.realm.trail.first_seq,
+            self.realm.trail.array().astype("<f4").tobytes(),
         )
 
     def fresh_peers(self) -> dict[int, _Peer]:
@@ -362,13 +345,14 @@ class AgentNode:
         # without u_c, once the estimate has failed to become trusted for start_wait_s (a
         # crowded start can weigh the graph down to lambda2 ~ 1e-3, where power iteration
         # takes minutes) and the robot knows its route to the leader: the guard keeps the tree.
-        waited = self.cfg.agent.controller == "realm" and self.t_s >= self.cfg.agent.start_wait_s and self.hops >= 0
+        waited = (self.cfg.agent.controller == "realm" and self.t_s >= self.cfg.agent.start_wait_s
+                  and self.realm.hops >= 0)
         if waited and not self.started and not trusted:
             log.warning("robot %d: estimate not trusted after %.1fs; moving on the guard alone (u_c off)",
                         self.robot_id, self.t_s)
         self.started = self.started or trusted or len(self.alive) == 1 or waited
         if self.cfg.agent.controller == "realm":
-            u, u_n = self._realm_command(u_c, trusted)
+            u, u_n = self.realm.command(u_c, trusted)
         else:
             k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
             u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
@@ -381,154 +365,9 @@ class AgentNode:
             self.robot_id, max(self.tick, 0), self.t_s, est.lambda2, float(np.clip(est.v2, -1.0, 1.0)), est.trusted,
             row, beta, min(float(np.linalg.norm(u_c)), 1e6), min(float(np.linalg.norm(u_n)), 1e6), self.step_ms,
             self.role,
-            self.invalid_messages, 0, self.goals_reached, self.goals_total, len(self.goals), self.guard_refusals,
+            self.invalid_messages, 0, self.goals_reached, self.goals_total, len(self.goals), self.realm.guard_refusals,
         )
         return cmd, tel
-
-    def _realm_command(self, u_c: FloatArray, trusted: bool) -> tuple[FloatArray, FloatArray]:
-        """realm: own goal or the parent's trail, neighbour repulsion, k_c u_c, then the step guard.
-
-        Holds still until the estimate is first trusted; after that a lapse of trust only
-        drops u_c (the guard, built on the robot's own scan, keeps the tree edges meanwhile).
-        Returns (command, navigation part).
-        """
-        zero = np.zeros(2)
-        self._update_tree()
-        if not self.started or self.position is None:
-            return zero, zero
-        a = self.cfg.agent
-        p = self.position
-        peers = self.fresh_peers()
-        if self.goal is not None:
-            u_n = self._navigation() * (a.k_n_leader if self.role == "leader" else 1.0)
-        else:
-            u_n = self._follow(peers) if a.follow else np.zeros(2)
-        near = {j: np.array([q.state.x_m, q.state.y_m]) for j, q in peers.items()}
-        others = list(near.values())
-        u_n = slide_past(p, u_n, near, self.obstacles, 2 * self.cfg.robots.radius_m + 0.6, self._slide_sides)
-        self._slide_sides = {j: v for j, v in self._slide_sides.items() if j in near and np.linalg.norm(
-            near[j] - p) < 2 * self.cfg.robots.radius_m + 1.0}
-        u_n = u_n + repulsion(p, others, reach_m=2 * self.cfg.robots.radius_m + 0.5, gain=0.5)
-        u_n = slide_along_walls(p, u_n, self.obstacles, self.cfg.robots.radius_m + 0.25)
-        # u_c only nudges: near walls 1 / (lambda2 - lambda2_min)^2 can be large and would
-        # override the navigation (robots dithered in place in a 2.5 m maze corridor).
-        push = a.k_c * u_c if trusted else np.zeros(2)
-        norm = float(np.linalg.norm(push))
-        if norm > a.uc_max_mps:
-            push = push * (a.uc_max_mps / norm)
-        u = combine_command(push, u_n, 1.0, 1.0, self.cfg.robots.u_max_mps)
-        kept = self._kept(peers)
-        scale, why = 1.0, ""
-        if a.guard:
-            scale, why = guard_step(p, u * self.cfg.run.dt_s, kept, others, self.obstacles,
-                                    self.cfg.robots.radius_m, self.guard)
-        self.last_guard = why if scale < 1.0 else ""
-        if scale < 1.0:
-            self.guard_refusals += 1
-            log.debug("robot %d: step cut to %.3g (%s)", self.robot_id, scale, why)
-        out: FloatArray = u * scale
-        return out, u_n
-
-    def _linked(self) -> dict[int, float]:
-        """Neighbours the robot sees itself, by its own scan, and their distances [m].
-
-        In line of sight: no return of the robot's own scan within ``TREE_CLEARANCE_M`` of
-        the segment to the neighbour's reported position, which is within the guard's keep
-        range. This is the relation the guard maintains, so the tree is built on it (the
-        HPR-based beta_ij is conservative: about 30% of true lines of sight read 0).
-        """
-        if self.position is None:
-            return {}
-        out = {}
-        for j, q in self.fresh_peers().items():
-            other = np.array([q.state.x_m, q.state.y_m])
-            d = float(np.linalg.norm(other - self.position))
-            if 0.0 < d <= self.guard.keep_range_m and segment_clearance(
-                self.obstacles, self.position, other
-            ) >= TREE_CLEARANCE_M:
-                out[j] = d
-        return out
-
-    def _update_tree(self) -> None:
-        """Parent = the seen neighbour with the cheapest route to the leader (edge cost d^2).
-
-        Squared lengths make chains: a robot behind another attaches to it rather than to a
-        leader far ahead, so every kept edge is short. Split horizon (a neighbour that follows
-        us is not our route) and a bound on hops (counting to infinity ends as "no route").
-        """
-        linked = self._linked()
-        peers = self.fresh_peers()
-        if self.role == "leader" and self.goal is not None:
-            cost, parent, hops = 0.0, -1, 0
-        else:
-            cost, parent, hops = -1.0, -1, -1
-            for j, d in sorted(linked.items()):
-                st = peers[j].state
-                if st.parent == self.robot_id or st.route_cost < 0 or st.hops < 0:
-                    continue
-                c = st.route_cost + d * d
-                if cost < 0 or c < cost:
-                    cost, parent, hops = c, j, st.hops + 1
-            if hops >= len(self.alive):
-                cost, parent, hops = -1.0, -1, -1
-        self.hops, self.route_cost = hops, cost
-        if parent != self.parent:
-            self.trail_ptr = -1  # a new parent's trail: start from its oldest point
-            if parent == -1 and self.parent in peers:
-                log.info("robot %d: lost its parent %d; retracing its trail", self.robot_id, self.parent)
-            self.parent = parent
-        if self.parent in peers:
-            self._last_parent = peers[self.parent].state
-
-    def _kept(self, peers: dict[int, _Peer]) -> list[tuple[FloatArray, float]]:
-        """Tree edges this robot guards, with the clearance each needs.
-
-        Edges to its children get the full margin; the edge to its parent a small one: the
-        child catching up along the parent's trail is how a waiting chain gets moving again.
-        """
-        kept = [(np.array([q.state.x_m, q.state.y_m]), self.guard.margin_m)
-                for q in peers.values() if q.state.parent == self.robot_id]
-        if self.parent in peers:
-            q = peers[self.parent].state
-            kept.append((np.array([q.x_m, q.y_m]), self.guard.parent_margin_m))
-        return kept
-
-    def _follow(self, peers: dict[int, _Peer]) -> FloatArray:
-        """Toward the oldest visible, reachable point of the parent's trail (standoff kept).
-
-        A robot that lost every route to the leader retraces the last trail it had from
-        its last parent, which leads back toward where the team went.
-        """
-        if self.position is None or self.region is None:
-            return np.zeros(2)
-        if self.parent in peers:
-            st = peers[self.parent].state
-        elif self.hops < 0 and self._last_parent is not None:
-            st = self._last_parent
-        else:
-            return np.zeros(2)
-        trail = st.trail_points()
-        parent = np.array([st.x_m, st.y_m])
-        if trail.shape[0] == 0:
-            return np.zeros(2)
-        rel = trail - self.position
-        body = rel @ rot2(self.yaw)  # world -> body: R^T q, row-wise q R
-        dist = np.linalg.norm(rel, axis=1)
-        visible = np.zeros(trail.shape[0], dtype=bool)
-        ok = dist > 1e-6
-        if ok.any():
-            visible[ok] = np.atleast_1d(self.region.is_visible(body[ok]))
-        clearance = self.cfg.robots.radius_m + self.guard.wall_gap_m
-        pick = follow_target(trail, st.trail_seq, self.trail_ptr, parent, self.position, visible, self.obstacles,
-                             self.cfg.agent.standoff_m, clearance)
-        if pick is None:
-            return np.zeros(2)
-        self.trail_ptr, target = pick
-        delta = target - self.position
-        d = float(np.linalg.norm(delta))
-        speed = min(self.cfg.agent.follow_speed_mps, d / self.cfg.run.dt_s)
-        out: FloatArray = delta / max(d, 1e-9) * speed
-        return out
 
     def _navigation(self) -> FloatArray:
         goal = self.goal

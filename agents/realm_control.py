@@ -1,0 +1,201 @@
+"""The ``realm`` controller of one robot: tree to the leader, trail following, step guard.
+
+The geometry lives in ``realm_swarm.follow``; this class holds the per-robot state (own
+trail, place in the tree, parent's last trail) and turns a node's latest inputs into a
+command. It reads the node (pose, region, scan returns, neighbour states) and changes only
+its own state.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from realm_swarm.arraytypes import FloatArray
+from realm_swarm.connectivity import combine_command
+from realm_swarm.follow import (
+    GuardParams,
+    Trail,
+    follow_target,
+    guard_step,
+    repulsion,
+    segment_clearance,
+    slide_along_walls,
+    slide_past,
+)
+from realm_swarm.frames import rot2
+from realm_swarm.robot_messages import State
+
+if TYPE_CHECKING:
+    from agents.node import AgentNode, _Peer
+
+log = logging.getLogger("realm.agent")
+
+TREE_CLEARANCE_M = 0.1
+"""A neighbour is in the robot's own line of sight when no scan return is this close to the segment."""
+
+
+class RealmControl:
+    """The realm controller's state and step for ``node``."""
+
+    def __init__(self, node: AgentNode) -> None:
+        """Fresh state: no trail, no place in the tree."""
+        self.node = node
+        self.trail = Trail()
+        self.hops = -1
+        self.route_cost = -1.0
+        self.parent = -1
+        self.trail_ptr = -1
+        self.guard = GuardParams()
+        self.guard_refusals = 0
+        """Ticks in which the guard cut the wanted step."""
+        self.last_guard = ""
+        self._last_parent: State | None = None
+        self._slide_sides: dict[int, float] = {}
+
+    def command(self, u_c: FloatArray, trusted: bool) -> tuple[FloatArray, FloatArray]:
+        """realm: own goal or the parent's trail, neighbour repulsion, k_c u_c, then the step guard.
+
+        Holds still until the estimate is first trusted; after that a lapse of trust only
+        drops u_c (the guard, built on the robot's own scan, keeps the tree edges meanwhile).
+        Returns (command, navigation part).
+        """
+        zero = np.zeros(2)
+        self._update_tree()
+        if not self.node.started or self.node.position is None:
+            return zero, zero
+        a = self.node.cfg.agent
+        p = self.node.position
+        peers = self.node.fresh_peers()
+        if self.node.goal is not None:
+            u_n = self.node._navigation() * (a.k_n_leader if self.node.role == "leader" else 1.0)
+        else:
+            u_n = self._follow(peers) if a.follow else np.zeros(2)
+        near = {j: np.array([q.state.x_m, q.state.y_m]) for j, q in peers.items()}
+        others = list(near.values())
+        u_n = slide_past(p, u_n, near, self.node.obstacles, 2 * self.node.cfg.robots.radius_m + 0.6, self._slide_sides)
+        self._slide_sides = {j: v for j, v in self._slide_sides.items() if j in near and np.linalg.norm(
+            near[j] - p) < 2 * self.node.cfg.robots.radius_m + 1.0}
+        u_n = u_n + repulsion(p, others, reach_m=2 * self.node.cfg.robots.radius_m + 0.5, gain=0.5)
+        u_n = slide_along_walls(p, u_n, self.node.obstacles, self.node.cfg.robots.radius_m + 0.25)
+        # u_c only nudges: near walls 1 / (lambda2 - lambda2_min)^2 can be large and would
+        # override the navigation (robots dithered in place in a 2.5 m maze corridor).
+        push = a.k_c * u_c if trusted else np.zeros(2)
+        norm = float(np.linalg.norm(push))
+        if norm > a.uc_max_mps:
+            push = push * (a.uc_max_mps / norm)
+        u = combine_command(push, u_n, 1.0, 1.0, self.node.cfg.robots.u_max_mps)
+        kept = self._kept(peers)
+        scale, why = 1.0, ""
+        if a.guard:
+            scale, why = guard_step(p, u * self.node.cfg.run.dt_s, kept, others, self.node.obstacles,
+                                    self.node.cfg.robots.radius_m, self.guard)
+        self.last_guard = why if scale < 1.0 else ""
+        if scale < 1.0:
+            self.guard_refusals += 1
+            log.debug("robot %d: step cut to %.3g (%s)", self.node.robot_id, scale, why)
+        out: FloatArray = u * scale
+        return out, u_n
+
+    def _linked(self) -> dict[int, float]:
+        """Neighbours the robot sees itself, by its own scan, and their distances [m].
+
+        In line of sight: no return of the robot's own scan within ``TREE_CLEARANCE_M`` of
+        the segment to the neighbour's reported position, which is within the guard's keep
+        range. This is the relation the guard maintains, so the tree is built on it (the
+        HPR-based beta_ij is conservative: about 30% of true lines of sight read 0).
+        """
+        if self.node.position is None:
+            return {}
+        out = {}
+        for j, q in self.node.fresh_peers().items():
+            other = np.array([q.state.x_m, q.state.y_m])
+            d = float(np.linalg.norm(other - self.node.position))
+            if 0.0 < d <= self.guard.keep_range_m and segment_clearance(
+                self.node.obstacles, self.node.position, other
+            ) >= TREE_CLEARANCE_M:
+                out[j] = d
+        return out
+
+    def _update_tree(self) -> None:
+        """Parent = the seen neighbour with the cheapest route to the leader (edge cost d^2).
+
+        Squared lengths make chains: a robot behind another attaches to it rather than to a
+        leader far ahead, so every kept edge is short. Split horizon (a neighbour that follows
+        us is not our route) and a bound on hops (counting to infinity ends as "no route").
+        """
+        linked = self._linked()
+        peers = self.node.fresh_peers()
+        if self.node.role == "leader" and self.node.goal is not None:
+            cost, parent, hops = 0.0, -1, 0
+        else:
+            cost, parent, hops = -1.0, -1, -1
+            for j, d in sorted(linked.items()):
+                st = peers[j].state
+                if st.parent == self.node.robot_id or st.route_cost < 0 or st.hops < 0:
+                    continue
+                c = st.route_cost + d * d
+                if cost < 0 or c < cost:
+                    cost, parent, hops = c, j, st.hops + 1
+            if hops >= len(self.node.alive):
+                cost, parent, hops = -1.0, -1, -1
+        self.hops, self.route_cost = hops, cost
+        if parent != self.parent:
+            self.trail_ptr = -1  # a new parent's trail: start from its oldest point
+            if parent == -1 and self.parent in peers:
+                log.info("robot %d: lost its parent %d; retracing its trail", self.node.robot_id, self.parent)
+            self.parent = parent
+        if self.parent in peers:
+            self._last_parent = peers[self.parent].state
+
+    def _kept(self, peers: dict[int, _Peer]) -> list[tuple[FloatArray, float]]:
+        """Tree edges this robot guards, with the clearance each needs.
+
+        Edges to its children get the full margin; the edge to its parent a small one: the
+        child catching up along the parent's trail is how a waiting chain gets moving again.
+        """
+        kept = [(np.array([q.state.x_m, q.state.y_m]), self.guard.margin_m)
+                for q in peers.values() if q.state.parent == self.node.robot_id]
+        if self.parent in peers:
+            q = peers[self.parent].state
+            kept.append((np.array([q.x_m, q.y_m]), self.guard.parent_margin_m))
+        return kept
+
+    def _follow(self, peers: dict[int, _Peer]) -> FloatArray:
+        """Toward the oldest visible, reachable point of the parent's trail (standoff kept).
+
+        A robot that lost every route to the leader retraces the last trail it had from
+        its last parent, which leads back toward where the team went.
+        """
+        if self.node.position is None or self.node.region is None:
+            return np.zeros(2)
+        if self.parent in peers:
+            st = peers[self.parent].state
+        elif self.hops < 0 and self._last_parent is not None:
+            st = self._last_parent
+        else:
+            return np.zeros(2)
+        trail = st.trail_points()
+        parent = np.array([st.x_m, st.y_m])
+        if trail.shape[0] == 0:
+            return np.zeros(2)
+        rel = trail - self.node.position
+        body = rel @ rot2(self.node.yaw)  # world -> body: R^T q, row-wise q R
+        dist = np.linalg.norm(rel, axis=1)
+        visible = np.zeros(trail.shape[0], dtype=bool)
+        ok = dist > 1e-6
+        if ok.any():
+            visible[ok] = np.atleast_1d(self.node.region.is_visible(body[ok]))
+        clearance = self.node.cfg.robots.radius_m + self.guard.wall_gap_m
+        pick = follow_target(trail, st.trail_seq, self.trail_ptr, parent, self.node.position, visible,
+                             self.node.obstacles, self.node.cfg.agent.standoff_m, clearance)
+        if pick is None:
+            return np.zeros(2)
+        self.trail_ptr, target = pick
+        delta = target - self.node.position
+        d = float(np.linalg.norm(delta))
+        speed = min(self.node.cfg.agent.follow_speed_mps, d / self.node.cfg.run.dt_s)
+        out: FloatArray = delta / max(d, 1e-9) * speed
+        return out
