@@ -306,11 +306,6 @@ class AgentNode:
         self.estimator.update(weights, inbox)
         self.peer_est = {k: v for k, v in self.peer_est.items() if k[1] > r}
 
-    def previous_states_in(self) -> bool:
-        """Pipelined exchange: every fresh neighbour's variables for this tick's round are in."""
-        r = max(self.tick, 0)
-        return all((j, r) in self.peer_est for j in self.fresh_peers())
-
     @property
     def est_rounds(self) -> int:
         """Estimator rounds per control tick (default: one flooding period, n rounds)."""

@@ -17,7 +17,9 @@ from realm_swarm.arraytypes import FloatArray
 from realm_swarm.connectivity import combine_command
 from realm_swarm.follow import (
     GuardParams,
+    RouteOffer,
     Trail,
+    choose_route,
     follow_target,
     guard_step,
     repulsion,
@@ -120,27 +122,15 @@ class RealmControl:
         return out
 
     def _update_tree(self) -> None:
-        """Parent = the seen neighbour with the cheapest route to the leader (edge cost d^2).
-
-        Squared lengths make chains: a robot behind another attaches to it rather than to a
-        leader far ahead, so every kept edge is short. Split horizon (a neighbour that follows
-        us is not our route) and a bound on hops (counting to infinity ends as "no route").
-        """
+        """Parent = the seen neighbour with the cheapest route to the leader (``choose_route``)."""
         linked = self._linked()
         peers = self.node.fresh_peers()
-        if self.node.role == "leader" and self.node.goal is not None:
-            cost, parent, hops = 0.0, -1, 0
-        else:
-            cost, parent, hops = -1.0, -1, -1
-            for j, d in sorted(linked.items()):
-                st = peers[j].state
-                if st.parent == self.node.robot_id or st.route_cost < 0 or st.hops < 0:
-                    continue
-                c = st.route_cost + d * d
-                if cost < 0 or c < cost:
-                    cost, parent, hops = c, j, st.hops + 1
-            if hops >= len(self.node.alive):
-                cost, parent, hops = -1.0, -1, -1
+        offers = {
+            j: RouteOffer(peers[j].state.route_cost, peers[j].state.hops, peers[j].state.parent, d)
+            for j, d in linked.items()
+        }
+        is_leader = self.node.role == "leader" and self.node.goal is not None
+        cost, parent, hops = choose_route(self.node.robot_id, is_leader, offers, len(self.node.alive))
         self.hops, self.route_cost = hops, cost
         if parent != self.parent:
             self.trail_ptr = -1  # a new parent's trail: start from its oldest point

@@ -55,20 +55,38 @@ class Trail:
         return np.array(self.points, dtype=np.float64).reshape(-1, 2)
 
 
-def hop_count(is_leader: bool, neighbour_hops: dict[int, int]) -> int:
-    """0 for the leader, else 1 + the smallest known neighbour hop count (-1: no route to a leader)."""
+@dataclass(frozen=True)
+class RouteOffer:
+    """What a seen neighbour says of its route to the leader (from its state)."""
+
+    route_cost: float
+    """Sum of squared edge lengths to the leader [m^2]; < 0: no route."""
+    hops: int
+    parent: int
+    distance_m: float
+    """Its distance from the robot choosing [m]."""
+
+
+def choose_route(me: int, is_leader: bool, offers: dict[int, RouteOffer], team_size: int) -> tuple[float, int, int]:
+    """(route cost, parent id, hops) of the cheapest route to the leader; (-1, -1, -1) for none.
+
+    Edge cost d^2 makes chains: a robot behind another attaches to it rather than to a leader
+    far ahead. Split horizon (a neighbour whose parent is ``me`` is no route) and a bound on
+    hops (counting to infinity ends as "no route"). Ties go to the lower id.
+    """
     if is_leader:
-        return 0
-    known = [h for h in neighbour_hops.values() if h >= 0]
-    return 1 + min(known) if known else -1
-
-
-def choose_parent(hops: int, neighbour_hops: dict[int, int], distances: dict[int, float]) -> int | None:
-    """The nearest neighbour one hop closer to the leader, if any."""
-    if hops <= 0:
-        return None
-    up = [j for j, h in neighbour_hops.items() if h == hops - 1]
-    return min(up, key=lambda j: (distances[j], j)) if up else None
+        return 0.0, -1, 0
+    cost, parent, hops = -1.0, -1, -1
+    for j in sorted(offers):
+        o = offers[j]
+        if o.parent == me or o.route_cost < 0 or o.hops < 0:
+            continue
+        c = o.route_cost + o.distance_m * o.distance_m
+        if cost < 0 or c < cost:
+            cost, parent, hops = c, j, o.hops + 1
+    if hops >= team_size:
+        return -1.0, -1, -1
+    return cost, parent, hops
 
 
 def _point_segment_distance(points: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:

@@ -6,12 +6,12 @@ import numpy as np
 
 from realm_swarm.follow import (
     GuardParams,
+    RouteOffer,
     Trail,
     any_in_triangle,
-    choose_parent,
+    choose_route,
     follow_target,
     guard_step,
-    hop_count,
     segment_clearance,
 )
 
@@ -34,13 +34,18 @@ def test_trail_records_every_spacing_and_keeps_sequence_numbers_past_capacity():
     assert t.points[-1][0] == 4.5
 
 
-def test_hops_and_parent_come_from_one_hop_neighbours():
-    assert hop_count(True, {1: 3}) == 0
-    assert hop_count(False, {1: 2, 2: 0, 3: -1}) == 1
-    assert hop_count(False, {1: -1}) == -1
-    assert choose_parent(2, {1: 1, 2: 1, 3: 2}, {1: 5.0, 2: 3.0, 3: 1.0}) == 2
-    assert choose_parent(0, {1: 1}, {1: 1.0}) is None
-    assert choose_parent(3, {1: 1}, {1: 1.0}) is None
+def test_route_to_the_leader_prefers_chains_and_ignores_its_own_followers():
+    assert choose_route(5, True, {}, 4) == (0.0, -1, 0)
+    # Leader 0 is 4 m away (cost 16); robot 1 is 1.5 m away and 2 m from the leader (cost 4):
+    # through robot 1 costs 4 + 2.25 < 16.
+    offers = {0: RouteOffer(0.0, 0, -1, 4.0), 1: RouteOffer(4.0, 1, 0, 1.5)}
+    assert choose_route(5, False, offers, 6) == (6.25, 1, 2)
+    # Split horizon: robot 1 follows us, so it is no route.
+    offers[1] = RouteOffer(4.0, 1, 5, 1.5)
+    assert choose_route(5, False, offers, 6) == (16.0, 0, 1)
+    # Nobody with a route, or a route as long as the team (counting to infinity): none.
+    assert choose_route(5, False, {2: RouteOffer(-1.0, -1, -1, 1.0)}, 6) == (-1.0, -1, -1)
+    assert choose_route(5, False, {2: RouteOffer(30.0, 5, 3, 1.0)}, 6) == (-1.0, -1, -1)
 
 
 def test_segment_and_triangle_tests():
