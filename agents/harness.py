@@ -15,7 +15,7 @@ from agents.node import AgentNode
 from realm_swarm.config import Config
 from realm_swarm.connectivity import fiedler
 from realm_swarm.messages import CmdVel, Links, Odom, Scan
-from realm_swarm.robot_messages import Est, Goal, State, Telemetry
+from realm_swarm.robot_messages import Est, Goal, MapDelta, State, Telemetry
 from sim_server.builtin_worlds import BuiltinWorld
 from sim_server.sim import Observation, Simulator
 
@@ -76,6 +76,7 @@ class InProcessTeam:
             scan = Scan(i, obs.tick, obs.t_s, float(lidar.angles[0]), 2 * np.pi / lidar.beams, lidar.max_range_m,
                         obs.scans.ranges_m[i], obs.scans.robot_hit[i])
             node.on_scan(Scan.from_bytes(scan.to_bytes()))
+        self._share_maps(live)
         if live and live[0].pipelined and not self.centralized:
             return self._finish_pipelined(obs, live)
         wire = {}
@@ -112,6 +113,14 @@ class InProcessTeam:
                         node.on_est(Est.from_bytes(payload))
                 node.est_round()
         return self._command(obs, live)
+
+    def _share_maps(self, live: list[AgentNode]) -> None:
+        """Map deltas of the robots due this tick, to their linked neighbours."""
+        wire = {n.robot_id: d.to_bytes() for n in live if (d := n.map_msg()) is not None}
+        for node in live:
+            for j, payload in wire.items():
+                if j != node.robot_id and node.admits(j):
+                    node.on_map(MapDelta.from_bytes(payload))
 
     def _finish_pipelined(self, obs: Observation, live: list[AgentNode]) -> TickLog:
         """Pipelined exchange: every node works from the others' previous-tick states, then sends its own."""

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.navigator import Navigator
 from agents.realm_control import TREE_CLEARANCE_M, RealmControl
 from realm_swarm.arraytypes import FloatArray, Vector
 from realm_swarm.config import Config
@@ -31,9 +32,12 @@ from realm_swarm.edges import EdgeRow, Neighbour, edge_row
 from realm_swarm.estimator import EstimatorVars, FiedlerEstimator
 from realm_swarm.follow import segment_clearance
 from realm_swarm.frames import rot2
+from realm_swarm.frontier import Pick
+from realm_swarm.mapping import GridSpec, OccupancyMap
 from realm_swarm.messages import CmdVel, Links, Odom, Scan
 from realm_swarm.radio import RadioFilter
-from realm_swarm.robot_messages import Est, Goal, Role, State, Telemetry
+from realm_swarm.robot_messages import Est, Goal, MapDelta, Role, State, Telemetry
+from realm_swarm.team import EXPLORE_DONE, HAS_TARGET, HOLDING, LEADS, Record, TeamTable, elect
 from realm_swarm.visibility import VisibleRegion
 
 log = logging.getLogger("realm.agent")
@@ -49,6 +53,8 @@ class _Peer:
 class _GoalSlot:
     goal: Goal
     reached_at_s: float | None = None
+    frontier: bool = False
+    """An exploration target (picked from the map), not an operator's goal."""
 
 
 class AgentNode:
@@ -92,6 +98,23 @@ class AgentNode:
         self.started = False
         """The estimate has been trusted once (the cold start is over)."""
         self.realm = RealmControl(self)
+        # map, planner, team
+        self.map: OccupancyMap | None = None
+        self.nav: Navigator | None = None
+        self.team = TeamTable()
+        self.leader = -1
+        """The team's leader as this robot's table elects it (-1: nobody has a target)."""
+        self.leader_known = False
+        """Some robot has had a target (before that, the team has nowhere to go anyway)."""
+        self.goals_unreachable = 0
+        self.frontier: _GoalSlot | None = None
+        """Exploration: the current frontier target."""
+        self.frontiers_reached = 0
+        self._progress: tuple[float, float] | None = None
+        """(best path cost to the current goal [m], sim time it was reached [s]): stall detection."""
+        self.yield_until_s = -1.0
+        """A stalled leader stands down until then (another robot with a target leads)."""
+        self.stalls = 0
 
     # ---- inputs -------------------------------------------------------------------------
     def on_links(self, links: Links) -> None:
@@ -121,6 +144,8 @@ class AgentNode:
             r = scan.ranges_m[real]
             self.obstacles = self.position + np.column_stack((r * np.cos(world_angle), r * np.sin(world_angle)))
             self.realm.trail.record(self.position)
+            if self.map is not None:
+                self.map.integrate(self.position, self.yaw, scan.ranges_m, scan.angles_rad, scan.max_range_m, keep)
         if real.any() and self.position is not None:
             k = int(np.argmin(np.where(real, scan.ranges_m, np.inf)))
             a = scan.angles_rad[k] + self.yaw
@@ -138,6 +163,26 @@ class AgentNode:
         if old is not None and old.state.tick > state.tick:
             return
         self.peers[state.robot_id] = _Peer(state, state.visible_region(), state.tick)
+        self.team.merge(state.team_records(), skip=self.robot_id)
+
+    def on_map(self, delta: MapDelta) -> None:
+        """A neighbour's map delta: take every chunk newer than the one held (bad chunks counted)."""
+        if self.map is None or delta.robot_id == self.robot_id:
+            return
+        for owner, cr, cc, version, data in delta.blocks():
+            try:
+                self.map.merge_chunk(owner, cr, cc, version, data)
+            except ValueError as exc:
+                self.invalid_messages += 1
+                log.warning("robot %d: map delta from robot %d: %s", self.robot_id, delta.robot_id, exc)
+                return
+
+    def map_msg(self) -> MapDelta | None:
+        """This tick's map delta, every ``mapping.share_every_ticks`` ticks (staggered by id), if any news."""
+        m = self.cfg.mapping
+        if self.map is None or not self.map.pending or (self.tick + self.robot_id) % m.share_every_ticks:
+            return None
+        return MapDelta.build(self.robot_id, max(self.tick, 0), self.map.take_pending(m.max_chunks))
 
     def on_est(self, est: Est) -> None:
         """A neighbour's estimator round."""
@@ -165,8 +210,12 @@ class AgentNode:
         return reasons
 
     def set_world_box(self, box: tuple[float, float, float, float]) -> None:
-        """Bounds [m] a goal must fall in (from the scenario)."""
+        """Bounds [m] a goal must fall in and the map covers (the area of operations, from the scenario)."""
         self._box = box
+        if self.cfg.mapping.enabled:
+            self.map = OccupancyMap(GridSpec.covering(box, self.cfg.mapping.cell_m), self.robot_id)
+            if self.cfg.planner.enabled:
+                self.nav = Navigator(self.cfg, self.robot_id, self.map)
 
     def _world_box(self) -> tuple[float, float, float, float]:
         return getattr(self, "_box", (-1e6, -1e6, 1e6, 1e6))
@@ -181,6 +230,7 @@ class AgentNode:
         (self.alive.add if alive else self.alive.discard)(robot_id)
         if self.alive != before:
             if not alive:
+                self.team.drop(robot_id)
                 self.peers.pop(robot_id, None)
                 self.est_inbox.pop(robot_id, None)
                 self.peer_est = {k: v for k, v in self.peer_est.items() if k[0] != robot_id}
@@ -194,15 +244,35 @@ class AgentNode:
         return int(self.realm.guard_refusals)
 
     @property
+    def slot(self) -> _GoalSlot | None:
+        """The current goal's slot: the operator's next goal, else the exploration target."""
+        return self.goals[0] if self.goals else self.frontier
+
+    @property
     def goal(self) -> Goal | None:
         """The current goal, if any."""
-        return self.goals[0].goal if self.goals else None
+        slot = self.slot
+        return slot.goal if slot is not None else None
+
+    @property
+    def holding(self) -> bool:
+        """Reached the current goal and holding it."""
+        slot = self.slot
+        return slot is not None and slot.reached_at_s is not None
+
+    @property
+    def navigating(self) -> bool:
+        """realm: steers to its own goal (the leader, or holding one) rather than following the tree."""
+        return self.goal is not None and (self.role == "leader" or self.holding)
 
     def goal_distance(self) -> float:
-        """Distance to the current goal [m], -1 without one."""
-        if self.goal is None or self.position is None:
+        """Path cost to the current goal [m] (straight distance without a plan), -1 without one."""
+        goal = self.goal
+        if goal is None or self.position is None:
             return -1.0
-        return float(np.hypot(self.goal.x_m - self.position[0], self.goal.y_m - self.position[1]))
+        if self.nav is not None:
+            return self.nav.cost_m(self.position, (goal.x_m, goal.y_m))
+        return float(np.hypot(goal.x_m - self.position[0], goal.y_m - self.position[1]))
 
     def state_msg(self) -> State | None:
         """This tick's state for the neighbours (None before the first scan and odometry)."""
@@ -214,7 +284,7 @@ class AgentNode:
             self.region.to_bytes(), min(max(gamma, 0.0), 1.0), self.role, self.goal_distance(),
             self.estimator.lambda2, self.estimator.trusted, self.estimator.vars() if self.pipelined else None,
             self.realm.hops, self.realm.route_cost, self.realm.parent, self.realm.trail.first_seq,
-            self.realm.trail.array().astype("<f4").tobytes(),
+            self.realm.trail.array().astype("<f4").tobytes(), self.team.to_bytes(), self.realm.pull,
         )
 
     def fresh_peers(self) -> dict[int, _Peer]:
@@ -318,6 +388,8 @@ class AgentNode:
         u_n = np.zeros(2)
         est = self.estimator
         self._update_goal()
+        self._plan()
+        self._check_progress()
         self.role = self._elect_role()
         v2_of: Callable[[int], float | None]
         if self.exact is not None:
@@ -360,14 +432,23 @@ class AgentNode:
             self.robot_id, max(self.tick, 0), self.t_s, est.lambda2, float(np.clip(est.v2, -1.0, 1.0)), est.trusted,
             row, beta, min(float(np.linalg.norm(u_c)), 1e6), min(float(np.linalg.norm(u_n)), 1e6), self.step_ms,
             self.role,
-            self.invalid_messages, 0, self.goals_reached, self.goals_total, len(self.goals), self.realm.guard_refusals,
+            self.invalid_messages, 0, self.goals_reached + self.frontiers_reached,
+            self.goals_total + self.frontiers_reached + (self.frontier is not None), self._goals_left(),
+            self.realm.guard_refusals, self.explore_state(), self.goals_unreachable,
         )
         return cmd, tel
 
+    def _goals_left(self) -> int:
+        """Operator goals still to reach and hold, plus one while exploration is not done."""
+        return len(self.goals) + (1 if self.explore_state() == "exploring" else 0)
+
     def _navigation(self) -> FloatArray:
+        """Toward the current goal [m/s; world]: the planner's waypoint, or straight without a planner."""
         goal = self.goal
         if goal is None or self.position is None:
             return np.zeros(2)
+        if self.nav is not None:
+            return self.nav.velocity(self.position, (goal.x_m, goal.y_m), self.cfg.agent.nav_speed_mps)
         delta = np.array([goal.x_m, goal.y_m]) - self.position
         dist = float(np.linalg.norm(delta))
         if dist < 1e-9:
@@ -376,26 +457,127 @@ class AgentNode:
         return out
 
     def _update_goal(self) -> None:
-        if not self.goals or self.position is None:
+        """Reached (start the hold), held (next goal), or walled off (dropped, reported)."""
+        slot = self.slot
+        if slot is None or self.position is None:
             return
-        slot = self.goals[0]
-        if slot.reached_at_s is None and self.goal_distance() <= self.cfg.agent.goal_tolerance_m:
+        g = slot.goal
+        near = float(np.hypot(g.x_m - self.position[0], g.y_m - self.position[1]))
+        tolerance = self.cfg.agent.goal_tolerance_m
+        if slot.frontier:
+            tolerance = max(tolerance, 1.0)  # a frontier is seen well before it is stood on
+        if slot.reached_at_s is None and near <= tolerance:
             slot.reached_at_s = self.t_s
-            self.goals_reached += 1
-            log.info("robot %d reached goal (%.2f, %.2f)", self.robot_id, slot.goal.x_m, slot.goal.y_m)
-        if slot.reached_at_s is not None and self.t_s - slot.reached_at_s >= slot.goal.hold_s:
-            self.goals.pop(0)
+            if slot.frontier:
+                self.frontiers_reached += 1
+            else:
+                self.goals_reached += 1
+            log.info("robot %d reached %s (%.2f, %.2f)", self.robot_id, "frontier" if slot.frontier else "goal",
+                     g.x_m, g.y_m)
+        done = slot.reached_at_s is not None and self.t_s - slot.reached_at_s >= g.hold_s
+        unreachable = slot.reached_at_s is None and self.nav is not None and self.nav.unreachable
+        if unreachable and not slot.frontier:
+            self.goals_unreachable += 1
+            log.warning("robot %d: goal (%.2f, %.2f) is unreachable on its map; dropped", self.robot_id, g.x_m, g.y_m)
+        if done or unreachable:
+            if self.nav is not None:
+                self.nav.failures = 0
+                self.nav.next_replan = self.tick  # plan for what comes next now
+                if slot.frontier:
+                    self.nav.visited.append((g.x_m, g.y_m))
+                    self.nav.target = None
+            if slot.frontier:
+                self.frontier = None
+            else:
+                self.goals.pop(0)
+
+    @property
+    def exploring(self) -> bool:
+        """Exploration is on and the operator has given this robot no goal of its own."""
+        return self.cfg.explore.enabled and not self.goals and self.nav is not None
+
+    def _plan(self) -> None:
+        """Replan when due; when exploring, that re-picks the frontier target (not while holding one)."""
+        if self.nav is None or self.position is None or not self.nav.due(self.tick):
+            return
+        slot = self.slot
+        if self.exploring and (slot is None or slot.reached_at_s is None):
+            picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in self._records() if r.has(HAS_TARGET)]
+            self.nav.replan(self.tick, self.position, None, (self.t_s, picks))
+            target = self.nav.target
+            if target is None:
+                self.frontier = None
+            elif self.frontier is None or (self.frontier.goal.x_m, self.frontier.goal.y_m) != (target.x_m, target.y_m):
+                self.frontier = _GoalSlot(Goal(target.x_m, target.y_m, self.cfg.explore.hold_s), frontier=True)
+            return
+        goal = self.goal
+        self.nav.replan(self.tick, self.position, (goal.x_m, goal.y_m) if goal is not None else None)
+
+    def _check_progress(self) -> None:
+        """A leader whose path cost has not fallen by ``agent.stall_m`` in ``agent.stall_s`` is stalled.
+
+        Typically its target lies behind its own followers, whose edges the guard keeps:
+        nobody moves. A stalled exploration target is given up (not picked again); an
+        operator's goal is kept, but the robot stands down as leader for ``agent.stall_s``
+        so that another robot with a target leads the team somewhere else first.
+        """
+        a = self.cfg.agent
+        cost = self.goal_distance()
+        if self.role != "leader" or self.holding or cost < 0:
+            self._progress = None
+            return
+        if self._progress is None or cost < self._progress[0] - a.stall_m:
+            self._progress = (cost, self.t_s)
+            return
+        if self.t_s - self._progress[1] < a.stall_s:
+            return
+        self._progress = None
+        self.stalls += 1
+        slot = self.slot
+        if slot is not None and slot.frontier and self.nav is not None:
+            log.info("robot %d: no progress to frontier (%.1f, %.1f) for %.0fs; giving it up", self.robot_id,
+                     slot.goal.x_m, slot.goal.y_m, a.stall_s)
+            self.nav.visited.append((slot.goal.x_m, slot.goal.y_m))
+            self.nav.target = None
+            self.nav.next_replan = self.tick
+            self.frontier = None
+        else:
+            log.info("robot %d: no progress to its goal for %.0fs; standing down as leader for %.0fs",
+                     self.robot_id, a.stall_s, a.stall_s)
+        self.yield_until_s = self.t_s + a.stall_s
+        self.role = "follower"
+
+    def _records(self) -> list[Record]:
+        """Fresh records of the team table (own included)."""
+        return self.team.fresh(self.tick, 2 * len(self.alive) + 10, self.alive)
+
+    def explore_state(self) -> str:
+        """``off``, ``exploring``, or ``done`` once every live robot's map shows no reachable frontier."""
+        if not self.exploring:
+            return "off"
+        recs = self._records()
+        if len(recs) == len(self.alive) and all(r.has(EXPLORE_DONE) for r in recs):
+            return "done"
+        return "exploring"
 
     def _elect_role(self) -> Role:
-        """Leader = the robot with a goal nearest to it among itself and its fresh neighbours."""
-        mine = self.goal_distance()
-        if mine < 0:
-            return "follower"
-        for j, p in self.fresh_peers().items():
-            d = p.state.goal_dist_m
-            if d >= 0 and (d < mine or (d == mine and j < self.robot_id)):
-                return "follower"
-        return "leader"
+        """Leader = the robot nearest its target, not holding, by the flooded team table (``team.elect``)."""
+        goal = self.goal
+        flags = 0
+        if goal is not None and self.t_s >= self.yield_until_s:
+            flags |= HAS_TARGET
+        if self.holding:
+            flags |= HOLDING
+        if self.role == "leader":
+            flags |= LEADS
+        if self.exploring and self.nav is not None and self.nav.explore_done(self.t_s):
+            flags |= EXPLORE_DONE
+        cost = self.goal_distance()
+        x, y = (goal.x_m, goal.y_m) if goal is not None else (float("nan"), float("nan"))
+        self.team.put(Record(self.robot_id, max(self.tick, 0), x, y, float(min(cost, 1e7)), flags))
+        self.leader = elect(self._records())
+        self.leader_known = self.leader_known or self.leader != -1
+        return "leader" if self.leader == self.robot_id else "follower"
 
 
 def _epoch(alive: set[int]) -> int:

@@ -20,6 +20,7 @@ from realm_swarm.follow import (
     RouteOffer,
     Trail,
     choose_route,
+    edge_breaks,
     follow_target,
     guard_step,
     repulsion,
@@ -28,6 +29,7 @@ from realm_swarm.follow import (
     slide_past,
 )
 from realm_swarm.frames import rot2
+from realm_swarm.planner import waypoint
 from realm_swarm.robot_messages import State
 
 if TYPE_CHECKING:
@@ -37,6 +39,10 @@ log = logging.getLogger("realm.agent")
 
 TREE_CLEARANCE_M = 0.1
 """A neighbour is in the robot's own line of sight when no scan return is this close to the segment."""
+
+
+CLOSE_UP_M = 0.3
+"""A pulled follower closes up on its parent to this gap between the two robots' discs [m]."""
 
 
 class RealmControl:
@@ -54,6 +60,8 @@ class RealmControl:
         self.guard_refusals = 0
         """Ticks in which the guard cut the wanted step."""
         self.last_guard = ""
+        self.pull = -1
+        """The child whose edge cut this robot's last step (told to close up), -1: none."""
         self._last_parent: State | None = None
         self._slide_sides: dict[int, float] = {}
 
@@ -68,10 +76,13 @@ class RealmControl:
         self._update_tree()
         if not self.node.started or self.node.position is None:
             return zero, zero
+        if self.node.leader == -1 and self.node.leader_known:
+            # Nobody has a target: there is no tree, so no edge is guarded. Hold still.
+            return zero, zero
         a = self.node.cfg.agent
         p = self.node.position
         peers = self.node.fresh_peers()
-        if self.node.goal is not None:
+        if self.node.navigating:
             u_n = self.node._navigation() * (a.k_n_leader if self.node.role == "leader" else 1.0)
         else:
             u_n = self._follow(peers) if a.follow else np.zeros(2)
@@ -95,11 +106,25 @@ class RealmControl:
             scale, why = guard_step(p, u * self.node.cfg.run.dt_s, kept, others, self.node.obstacles,
                                     self.node.cfg.robots.radius_m, self.guard)
         self.last_guard = why if scale < 1.0 else ""
+        self.pull = self._blocking_child(p, u * self.node.cfg.run.dt_s, peers) if scale < 1.0 else -1
         if scale < 1.0:
             self.guard_refusals += 1
             log.debug("robot %d: step cut to %.3g (%s)", self.node.robot_id, scale, why)
         out: FloatArray = u * scale
         return out, u_n
+
+    def _blocking_child(self, p: FloatArray, step: FloatArray, peers: dict[int, _Peer]) -> int:
+        """The child whose edge the full step would break (the nearest such), -1 if none."""
+        best, best_d = -1, np.inf
+        for j, q in peers.items():
+            if q.state.parent != self.node.robot_id:
+                continue
+            other = np.array([q.state.x_m, q.state.y_m])
+            if edge_breaks(p, p + step, other, self.guard.margin_m, self.node.obstacles, self.guard):
+                d = float(np.linalg.norm(other - p))
+                if d < best_d:
+                    best, best_d = j, d
+        return best
 
     def _linked(self) -> dict[int, float]:
         """Neighbours the robot sees itself, by its own scan, and their distances [m].
@@ -153,6 +178,44 @@ class RealmControl:
             kept.append((np.array([q.x_m, q.y_m]), self.guard.parent_margin_m))
         return kept
 
+    def _close_up(self, parent: FloatArray) -> FloatArray | None:
+        """Pulled by the parent (its step would break our edge): straight toward it.
+
+        Down to ``CLOSE_UP_M`` between the discs, if the way is clear; None otherwise.
+        """
+        p = self.node.position
+        assert p is not None
+        delta = parent - p
+        d = float(np.linalg.norm(delta))
+        gap = 2 * self.node.cfg.robots.radius_m + CLOSE_UP_M
+        if d <= gap or segment_clearance(self.node.obstacles, p, parent) < self.node.cfg.robots.radius_m:
+            return None
+        speed = min(self.node.cfg.agent.follow_speed_mps, (d - gap) / self.node.cfg.run.dt_s)
+        out: FloatArray = delta / d * speed
+        return out
+
+    def _rejoin(self, last: State) -> FloatArray:
+        """No route to the leader: head for where the last parent was last heard, on the map's plan.
+
+        (Retracing the last parent's trail from its oldest point, as before the map existed,
+        walked lost robots away from the team after a change of leader: measured.)
+        """
+        p = self.node.position
+        assert p is not None
+        goal = np.array([last.x_m, last.y_m])
+        target = goal
+        nav = self.node.nav
+        if nav is not None and nav.planner.field is not None:
+            plan = nav.planner.path_to(goal, 1.0)
+            if plan is not None and plan.points.shape[0] > 1:
+                target = waypoint(nav.planner, p, plan, self.node.cfg.planner.lookahead_m)
+        delta = target - p
+        d = float(np.linalg.norm(delta))
+        if d < 1e-6 or float(np.linalg.norm(goal - p)) < 2 * self.node.cfg.robots.radius_m + CLOSE_UP_M:
+            return np.zeros(2)
+        out: FloatArray = delta / d * min(self.node.cfg.agent.follow_speed_mps, d / self.node.cfg.run.dt_s)
+        return out
+
     def _follow(self, peers: dict[int, _Peer]) -> FloatArray:
         """Toward the oldest visible, reachable point of the parent's trail (standoff kept).
 
@@ -164,11 +227,15 @@ class RealmControl:
         if self.parent in peers:
             st = peers[self.parent].state
         elif self.hops < 0 and self._last_parent is not None:
-            st = self._last_parent
+            return self._rejoin(self._last_parent)
         else:
             return np.zeros(2)
         trail = st.trail_points()
         parent = np.array([st.x_m, st.y_m])
+        if st.pull == self.node.robot_id and self.parent in peers:
+            closer = self._close_up(parent)
+            if closer is not None:
+                return closer
         if trail.shape[0] == 0:
             return np.zeros(2)
         rel = trail - self.node.position

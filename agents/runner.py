@@ -27,7 +27,7 @@ from agents.node import AgentNode
 from realm_swarm import keys
 from realm_swarm.config import Config
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan
-from realm_swarm.robot_messages import Est, Goal, State, Telemetry
+from realm_swarm.robot_messages import Est, Goal, MapDelta, State, Telemetry
 from realm_swarm.transport import Bus, Inbound, zenoh_config
 from realm_swarm.wire import DecodeError
 
@@ -72,7 +72,7 @@ class AgentRunner:
         s = self.swarm
         for key in (keys.robot(s, self.me, "scan"), keys.robot(s, self.me, "odom"), keys.robot(s, self.me, "goal"),
                     keys.sim(s, "links"), keys.sim(s, "clock"), keys.robots_all(s, "state"),
-                    keys.robots_all(s, "est")):
+                    keys.robots_all(s, "est"), keys.robots_all(s, "map")):
             bus.subscribe(key)
         bus.subscribe_liveliness(keys.alive_all(s))
         self._queryable = bus.session.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
@@ -135,10 +135,15 @@ class AgentRunner:
                 self.pending.odom = Odom.from_bytes(item.payload)
             elif key.topic == "scan":
                 self.pending.scan = Scan.from_bytes(item.payload)
-            elif key.topic in ("state", "est") and key.robot_id != self.me:
+            elif key.topic in ("state", "est", "map") and key.robot_id != self.me:
                 if not self.node.admits(key.robot_id):
                     return
-                if key.topic == "state":
+                if key.topic == "map":
+                    delta = MapDelta.from_bytes(item.payload)
+                    if delta.robot_id != key.robot_id:
+                        raise DecodeError(f"map from robot {delta.robot_id} on robot {key.robot_id}'s key")
+                    self.node.on_map(delta)
+                elif key.topic == "state":
                     state = State.from_bytes(item.payload)
                     if state.robot_id != key.robot_id:
                         raise DecodeError(f"state for robot {state.robot_id} on robot {key.robot_id}'s key")
@@ -222,6 +227,7 @@ class AgentRunner:
         state = node.state_msg()
         if state is not None:
             self.bus.put(keys.robot(self.swarm, self.me, "state"), state.to_bytes())
+        self._send_map()
         self._send_command(cmd, tel, compute + time.perf_counter() - busy)
 
     def tick_sync(self, stop: threading.Event) -> None:
@@ -266,7 +272,13 @@ class AgentRunner:
             compute += time.perf_counter() - busy
         busy = time.perf_counter()
         cmd, tel = self.node.command()
+        self._send_map()
         self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+
+    def _send_map(self) -> None:
+        delta = self.node.map_msg()
+        if delta is not None:
+            self.bus.put(keys.robot(self.swarm, self.me, "map"), delta.to_bytes())
 
     def _send_command(self, cmd: CmdVel, tel: Telemetry, compute_s: float) -> None:
         """cmd_vel, then the telemetry that explains it (with the tick's compute time)."""

@@ -242,6 +242,10 @@ class AgentConfig:
     """realm: the step guard on the tree edges (off only for the ablation)."""
     follow: bool = True
     """realm: followers steer along their parent's trail (off: only k_c u_c moves them; ablation)."""
+    stall_s: float = 5.0
+    """A leader whose path cost has not fallen by ``stall_m`` in this long [s] is stalled: it gives up
+    an exploration target, or stands down as leader this long for an operator's goal."""
+    stall_m: float = 0.3
     goals: list[GoalEntry] = field(default_factory=list)
     """Goal sequence of the scenario (``[[agent.goals]]`` tables), queued in order per robot."""
 
@@ -267,6 +271,82 @@ class AgentConfig:
 
 
 @dataclass(frozen=True)
+class MappingConfig:
+    """Each robot's occupancy map and how it is shared with the one-hop neighbours."""
+
+    enabled: bool = True
+    cell_m: float = 0.2
+    """Map cell size [m]."""
+    share_every_ticks: int = 5
+    """A map delta goes to the neighbours every this many ticks (own news first, then relays)."""
+    max_chunks: int = 64
+    """At most this many 16 x 16 chunks per delta (the rest wait for the next one)."""
+
+    def __post_init__(self) -> None:
+        _positive("mapping.cell_m", self.cell_m)
+        if not 0.02 <= self.cell_m <= 2.0:
+            raise ConfigError(f"mapping.cell_m: must be in [0.02, 2] m, got {self.cell_m}")
+        if not 1 <= self.share_every_ticks <= 1000:
+            raise ConfigError(f"mapping.share_every_ticks: must be in [1, 1000], got {self.share_every_ticks}")
+        if not 1 <= self.max_chunks <= 4096:
+            raise ConfigError(f"mapping.max_chunks: must be in [1, 4096], got {self.max_chunks}")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Path planning on the robot's own map (unknown space attemptable)."""
+
+    enabled: bool = True
+    """Off: a goal is steered to in a straight line (walls only slid along)."""
+    replan_every_ticks: int = 10
+    lookahead_m: float = 6.0
+    """The waypoint is the farthest path point within this path length that is in straight reach."""
+    clearance_m: float = 0.1
+    """Gap kept to obstacles beyond the robot radius [m]."""
+    unknown_cost: float = 1.0
+    """Cost factor of unknown cells (1: as free)."""
+    unreachable_after: int = 3
+    """A goal is dropped (reported unreachable) after this many replans in a row find no path."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.replan_every_ticks <= 1000:
+            raise ConfigError(f"planner.replan_every_ticks: must be in [1, 1000], got {self.replan_every_ticks}")
+        _positive("planner.lookahead_m", self.lookahead_m)
+        _positive("planner.clearance_m", self.clearance_m, allow_zero=True)
+        if not 1.0 <= self.unknown_cost <= 100.0:
+            raise ConfigError(f"planner.unknown_cost: must be in [1, 100], got {self.unknown_cost}")
+        if not 1 <= self.unreachable_after <= 1000:
+            raise ConfigError(f"planner.unreachable_after: must be in [1, 1000], got {self.unreachable_after}")
+
+
+@dataclass(frozen=True)
+class ExploreConfig:
+    """Frontier exploration: each robot picks a frontier target; the nearest-to-its-target leads."""
+
+    enabled: bool = False
+    hold_s: float = 0.0
+    """A reached frontier target is held this long [s]."""
+    min_frontier_cells: int = 4
+    """Frontier clusters smaller than this are ignored."""
+    separation_m: float = 3.0
+    """A target this close to another robot's cheaper pick is taken."""
+    gain_per_m: float = 0.5
+    """Utility per metre of frontier (up to ``gain_cap_m``) against metres of path."""
+    gain_cap_m: float = 10.0
+    done_after_s: float = 3.0
+    """A robot reports exploration done after its map shows no reachable frontier this long [s]."""
+
+    def __post_init__(self) -> None:
+        _positive("explore.hold_s", self.hold_s, allow_zero=True)
+        if not 1 <= self.min_frontier_cells <= 10000:
+            raise ConfigError(f"explore.min_frontier_cells: must be in [1, 10000], got {self.min_frontier_cells}")
+        _positive("explore.separation_m", self.separation_m, allow_zero=True)
+        _positive("explore.gain_per_m", self.gain_per_m, allow_zero=True)
+        _positive("explore.gain_cap_m", self.gain_cap_m)
+        _positive("explore.done_after_s", self.done_after_s, allow_zero=True)
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole scenario."""
 
@@ -279,8 +359,15 @@ class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     edges: EdgeParams = field(default_factory=EdgeParams)
     agent: AgentConfig = field(default_factory=AgentConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
 
     def __post_init__(self) -> None:
+        if self.explore.enabled and not (self.mapping.enabled and self.planner.enabled):
+            raise ConfigError("explore.enabled needs mapping.enabled and planner.enabled")
+        if self.planner.enabled and not self.mapping.enabled:
+            raise ConfigError("planner.enabled needs mapping.enabled (it plans on the robot's map)")
         for k, g in enumerate(self.agent.goals):
             if g.robot >= self.robots.count:
                 raise ConfigError(f"agent.goals[{k}]: robot {g.robot} is not in the team of {self.robots.count}")

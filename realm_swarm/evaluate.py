@@ -115,17 +115,35 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int) -> dict[s
 
     cfg = load_config(config, [*overrides, f"run.seed={seed}", "run.lockstep=true"])
     team = InProcessTeam(cfg, load_world(cfg, config.parent), seed=seed)
-    connected = false_edges = 0
+    connected = false_edges = losses = 0
+    was_connected = True
+    min_lambda2 = np.inf
+    spread: list[float] = []
+    coverage_at: dict[float, float | None] = {0.9: None, 0.95: None}
     done_at = None
     start = time.perf_counter()
     tick = 0
     for tick in range(1, ticks + 1):
         entry = team.step()
-        connected += bool(entry.obs.truth.connected)
+        truth = entry.obs.truth
+        connected += bool(truth.connected)
+        losses += int(was_connected and not truth.connected)
+        was_connected = bool(truth.connected)
+        min_lambda2 = min(min_lambda2, float(truth.lambda2))
+        pos = entry.obs.positions
+        if pos.shape[0] > 1:
+            d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+            spread.append(float(d[np.triu_indices(pos.shape[0], 1)].mean()))
+        for level in coverage_at:
+            if coverage_at[level] is None and team.sim.coverage.fraction >= level:
+                coverage_at[level] = tick * cfg.run.dt_s
         for tel in entry.telemetry:
-            false_edges += sum(1 for j, b in tel.beta.items() if b > 0 and not entry.obs.truth.los[tel.robot_id, j])
+            false_edges += sum(1 for j, b in tel.beta.items() if b > 0 and not truth.los[tel.robot_id, j])
         with_goals = [n for n in team.nodes if n.goals_total]
-        if with_goals and all(not n.goals for n in with_goals):
+        if cfg.explore.enabled and all(n.explore_state() == "done" for n in team.nodes):
+            done_at = tick * cfg.run.dt_s
+            break
+        if not cfg.explore.enabled and with_goals and all(not n.goals for n in with_goals):
             done_at = tick * cfg.run.dt_s
             break
     return {
@@ -138,6 +156,13 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int) -> dict[s
         "goals_total": sum(n.goals_total for n in team.nodes),
         "done_at_s": done_at,
         "guard_cuts": sum(n.guard_refusals for n in team.nodes),
+        "los_loss_events": losses,
+        "min_true_lambda2": float(min_lambda2),
+        "coverage": float(team.sim.coverage.fraction),
+        "time_to_coverage_90_s": coverage_at[0.9],
+        "time_to_coverage_95_s": coverage_at[0.95],
+        "spread_mean_m": float(np.mean(spread)) if spread else 0.0,
+        "exploration": ("complete" if done_at is not None else "incomplete") if cfg.explore.enabled else None,
         "wall_s": round(time.perf_counter() - start, 2),
     }
 
@@ -218,8 +243,20 @@ def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "time_mean_s": float(np.mean([r["done_at_s"] for r in finished])) if finished else None,
             "time_vs_alone_max": float(np.max(ratios)) if ratios else None,
             "guard_cuts_mean": float(np.mean([r["guard_cuts"] for r in ok])) if ok else None,
+            "los_loss_events": sum(r.get("los_loss_events", 0) for r in ok),
+            "min_true_lambda2": float(np.min([r["min_true_lambda2"] for r in ok])) if ok else None,
+            "coverage_mean": float(np.mean([r["coverage"] for r in ok])) if ok else None,
+            "coverage_min": float(np.min([r["coverage"] for r in ok])) if ok else None,
+            "time_to_90_mean_s": _mean([r.get("time_to_coverage_90_s") for r in ok]),
+            "spread_mean_m": float(np.mean([r["spread_mean_m"] for r in ok])) if ok else None,
         })
     return out
+
+
+def _mean(values: list[Any]) -> float | None:
+    """Mean of the values that are not None (None if there are none)."""
+    got = [float(v) for v in values if v is not None]
+    return float(np.mean(got)) if got else None
 
 
 def write_table(table: list[dict[str, Any]], out: Path) -> None:
@@ -243,14 +280,16 @@ def markdown(table: list[dict[str, Any]]) -> str:
             return f"{v:.1%}"
         return f"{v:.2f}" if isinstance(v, float) else str(v)
 
-    head = ("| scenario | variant | N | all goals | goals | connected mean / min | collisions | false edges "
-            "| time [s] | time / alone (max) |")
-    lines = [head, "|" + "---|" * 10]
+    head = ("| scenario | variant | N | done | goals | connected mean / min | LoS losses | min lambda2 | collisions "
+            "| false edges | time [s] | time / alone (max) | coverage mean / min | t90 [s] | spread [m] |")
+    lines = [head, "|" + "---|" * 15]
     for r in table:
         lines.append(
             f"| {r['scenario']} | {r['variant']} | {fmt(r['robots'])} | {r['all_goals']} | "
             f"{r['goals_reached']}/{r['goals_total']} | {fmt(r['connected_mean'], True)} / "
-            f"{fmt(r['connected_min'], True)} | {r['collisions']} | {r['false_edges']} | {fmt(r['time_mean_s'])} | "
-            f"{fmt(r['time_vs_alone_max'])} |"
+            f"{fmt(r['connected_min'], True)} | {r['los_loss_events']} | {fmt(r['min_true_lambda2'])} | "
+            f"{r['collisions']} | {r['false_edges']} | {fmt(r['time_mean_s'])} | "
+            f"{fmt(r['time_vs_alone_max'])} | {fmt(r['coverage_mean'], True)} / {fmt(r['coverage_min'], True)} | "
+            f"{fmt(r['time_to_90_mean_s'])} | {fmt(r['spread_mean_m'])} |"
         )
     return "\n".join(lines) + "\n"

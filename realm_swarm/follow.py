@@ -200,17 +200,9 @@ def guard_step(
             if d_next < radius_m + params.wall_gap_m and d_next < d_now:
                 return "wall gap"
         for q, margin in kept:
-            now = float(np.linalg.norm(q - position))
-            after = float(np.linalg.norm(q - p_next))
-            if after > params.keep_range_m and after > now:
-                return "range"
-            # An obstacle on the new segment p'-q would be hit by some beam from p, so it is
-            # either a return inside the triangle (p, p', q) or near the segment itself.
-            if any_in_triangle(obstacles, position, p_next, q):
-                return "line of sight"
-            clear_next = segment_clearance(obstacles, p_next, q)
-            if clear_next < margin and clear_next < segment_clearance(obstacles, position, q):
-                return "line of sight"
+            why = edge_breaks(position, p_next, q, margin, obstacles, params)
+            if why:
+                return why
         return ""
 
     first = why_not(1.0)
@@ -220,6 +212,26 @@ def guard_step(
         if not why_not(scale):
             return scale, first
     return 0.0, first
+
+
+def edge_breaks(position: FloatArray, p_next: FloatArray, q: FloatArray, margin_m: float, obstacles: FloatArray,
+                params: GuardParams) -> str:
+    """Why the step ``position`` -> ``p_next`` breaks the edge to ``q``, or "" if it holds.
+
+    Reasons: "range" or "line of sight" (clearance below ``margin_m`` [m] and shrinking).
+    """
+    now = float(np.linalg.norm(q - position))
+    after = float(np.linalg.norm(q - p_next))
+    if after > params.keep_range_m and after > now:
+        return "range"
+    # An obstacle on the new segment p'-q would be hit by some beam from p, so it is
+    # either a return inside the triangle (p, p', q) or near the segment itself.
+    if any_in_triangle(obstacles, position, p_next, q):
+        return "line of sight"
+    clear_next = segment_clearance(obstacles, p_next, q)
+    if clear_next < margin_m and clear_next < segment_clearance(obstacles, position, q):
+        return "line of sight"
+    return ""
 
 
 def repulsion(position: FloatArray, others: list[FloatArray], reach_m: float, gain: float) -> FloatArray:

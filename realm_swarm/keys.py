@@ -6,9 +6,9 @@ import re
 from dataclasses import dataclass
 from typing import Literal
 
-RobotTopic = Literal["scan", "odom", "cmd_vel", "state", "est", "goal", "telemetry"]
+RobotTopic = Literal["scan", "odom", "cmd_vel", "state", "est", "goal", "telemetry", "map"]
 SimTopic = Literal["truth", "links", "clock"]
-ROBOT_TOPICS: tuple[str, ...] = ("scan", "odom", "cmd_vel", "state", "est", "goal", "telemetry")
+ROBOT_TOPICS: tuple[str, ...] = ("scan", "odom", "cmd_vel", "state", "est", "goal", "telemetry", "map")
 SIM_TOPICS: tuple[str, ...] = ("truth", "links", "clock")
 
 _SWARM = re.compile(r"^[A-Za-z0-9_-]{1,64}$")

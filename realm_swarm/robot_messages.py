@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import json
 import math
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 
 from realm_swarm.estimator import EstimatorVars, Terms
+from realm_swarm.mapping import CHUNK
 from realm_swarm.messages import MAX_ROBOTS, MAX_TICK
+from realm_swarm.team import Record, parse_records
 from realm_swarm.visibility import VisibleRegion
 from realm_swarm.wire import DecodeError, field_map, get_bool, get_float, get_int, get_str, pack, unpack
 
@@ -55,6 +58,14 @@ class State:
     """Sequence number of the first trail point."""
     trail: bytes = field(default=b"", repr=False)
     """Recent path [m; world] as float32 (K, 2), oldest first."""
+    team: bytes = field(default=b"", repr=False)
+    """The robot's flooded team table (``realm_swarm.team``: every robot's newest record)."""
+    pull: int = -1
+    """realm: the child whose edge stopped this robot's last step (it should close up), -1: none."""
+
+    def team_records(self) -> list[Record]:
+        """The team table's records (validated on decode)."""
+        return parse_records(self.team, MAX_ROBOTS - 1)
 
     def trail_points(self) -> np.ndarray:
         """The trail as (K, 2) float64."""
@@ -108,6 +119,8 @@ class State:
             get_int(k, d, "parent", -1, MAX_ROBOTS - 1),
             get_int(k, d, "trail_seq", 0, 2**62),
             _trail_bytes(k, d.get("trail")),
+            _team_bytes(k, d.get("team", b"")),
+            get_int(k, d, "pull", -1, MAX_ROBOTS - 1),
         )
         if msg.est is not None and msg.est.robot_id != msg.robot_id:
             raise DecodeError(f"{k}.est.robot_id: {msg.est.robot_id} in robot {msg.robot_id}'s state")
@@ -188,6 +201,78 @@ def _trail_bytes(k: str, raw: Any) -> bytes:
     if not np.all(np.isfinite(pts)) or np.any(np.abs(pts) > 1e6):
         raise DecodeError(f"{k}.trail: points must be finite and within 1e6 m")
     return raw
+
+
+def _team_bytes(k: str, raw: Any) -> bytes:
+    try:
+        parse_records(raw, MAX_ROBOTS - 1)
+    except ValueError as exc:
+        raise DecodeError(f"{k}.team: {exc}") from None
+    return bytes(raw)
+
+
+@dataclass(frozen=True)
+class MapDelta:
+    """Map chunks robot ``robot_id`` sends on: (layer owner, chunk row, chunk col, version) + data.
+
+    ``data`` is the zlib-compressed concatenation of the chunks' int16 log-odds
+    (``CHUNK`` x ``CHUNK`` each, row-major, little-endian).
+    """
+
+    KIND: ClassVar[str] = "map"
+    robot_id: int
+    tick: int
+    chunks: list[tuple[int, int, int, int]]
+    data: bytes = field(repr=False)
+
+    @classmethod
+    def build(cls, robot_id: int, tick: int, items: list[tuple[int, int, int, int, bytes]]) -> MapDelta:
+        """From ``OccupancyMap.take_pending`` output."""
+        raw = b"".join(d for *_, d in items)
+        msg = cls(robot_id, tick, [(o, r, c, v) for o, r, c, v, _ in items], zlib.compress(raw, 6))
+        object.__setattr__(msg, "_raw", raw)
+        return msg
+
+    def to_bytes(self) -> bytes:
+        """Encode."""
+        ids = np.array(self.chunks, dtype="<i8").reshape(-1, 4)
+        return pack(self.KIND, {"robot_id": self.robot_id, "tick": self.tick, "chunks": ids.tobytes(),
+                                "data": self.data})
+
+    def blocks(self) -> list[tuple[int, int, int, int, bytes]]:
+        """(owner, chunk row, chunk col, version, int16 bytes) per chunk."""
+        size = CHUNK * CHUNK * 2
+        raw = self.__dict__["_raw"]
+        return [(o, r, c, v, raw[k * size:(k + 1) * size]) for k, (o, r, c, v) in enumerate(self.chunks)]
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> MapDelta:
+        """Decode and validate (decompression is bounded by the declared chunk count)."""
+        d = unpack(cls.KIND, payload)
+        k = cls.KIND
+        raw_ids, data = d.get("chunks"), d.get("data")
+        if not isinstance(raw_ids, bytes) or len(raw_ids) % 32 or len(raw_ids) > 32 * MAX_MAP_CHUNKS:
+            raise DecodeError(f"{k}.chunks: expected at most {MAX_MAP_CHUNKS} int64 (owner, row, col, version)")
+        ids = np.frombuffer(raw_ids, dtype="<i8").reshape(-1, 4)
+        if np.any(ids < 0) or np.any(ids[:, 0] >= MAX_ROBOTS) or np.any(ids[:, 1:3] >= 1 << 20):
+            raise DecodeError(f"{k}.chunks: owner, row, col out of range")
+        if not isinstance(data, bytes):
+            raise DecodeError(f"{k}.data: expected bytes")
+        size = ids.shape[0] * CHUNK * CHUNK * 2
+        inflate = zlib.decompressobj()
+        try:
+            raw = inflate.decompress(data, size + 1)
+        except zlib.error as exc:
+            raise DecodeError(f"{k}.data: not zlib data ({exc})") from None
+        if len(raw) != size or inflate.unconsumed_tail:
+            raise DecodeError(f"{k}.data: {len(raw)} bytes of chunks, expected {size}")
+        msg = cls(get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1), get_int(k, d, "tick", 0, MAX_TICK),
+                  [tuple(int(v) for v in row) for row in ids.tolist()], data)  # type: ignore[misc]
+        object.__setattr__(msg, "_raw", raw)
+        return msg
+
+
+MAX_MAP_CHUNKS = 4096
 
 
 @dataclass(frozen=True)
@@ -280,6 +365,10 @@ class Telemetry:
     """Goals not yet reached and held (0: the robot's task list is done)."""
     guard_cuts: int = 0
     """realm controller: ticks so far in which the step guard cut the wanted step."""
+    explore: str = "off"
+    """Exploration: ``off``, ``exploring`` or ``done`` (the robot's map has no reachable frontier)."""
+    goals_unreachable: int = 0
+    """Goals dropped because the map shows them walled off."""
 
     def to_bytes(self) -> bytes:
         """Encode."""
@@ -328,4 +417,13 @@ class Telemetry:
             get_int(k, d, "goals_total", 0, 1_000_000),
             get_int(k, d, "goals_left", 0, 1_000_000),
             get_int(k, d, "guard_cuts", 0),
+            _explore(k, d),
+            get_int(k, d, "goals_unreachable", 0, 1_000_000),
         )
+
+
+def _explore(k: str, d: dict[str, Any]) -> str:
+    value = get_str(k, d, "explore", 16)
+    if value not in ("off", "exploring", "done"):
+        raise DecodeError(f"{k}.explore: {value!r} is not 'off', 'exploring' or 'done'")
+    return value

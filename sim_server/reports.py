@@ -33,6 +33,8 @@ class AgentReports:
         self.goals_left: dict[int, int] = {}
         self.guard_cuts: dict[int, int] = {}
         self.invalid: dict[int, int] = {}
+        self.explore: dict[int, str] = {}
+        self.unreachable: dict[int, int] = {}
 
     def add(self, tel: Telemetry) -> None:
         """Store one robot's telemetry."""
@@ -43,11 +45,21 @@ class AgentReports:
         self.goals_left[tel.robot_id] = tel.goals_left
         self.guard_cuts[tel.robot_id] = tel.guard_cuts
         self.invalid[tel.robot_id] = tel.invalid_messages
+        self.explore[tel.robot_id] = tel.explore
+        self.unreachable[tel.robot_id] = tel.goals_unreachable
 
     def all_goals_done(self, robots: int) -> bool:
-        """Every robot has reported, had goals, and has none left."""
+        """Every robot has reported and has nothing left: goals (it had some) or exploration (done)."""
         total = sum(g[1] for g in self.goals.values())
-        return len(self.goals_left) == robots and total > 0 and not any(self.goals_left.values())
+        explored = self.explore_status() == "complete"
+        return len(self.goals_left) == robots and (total > 0 or explored) and not any(self.goals_left.values())
+
+    def explore_status(self) -> str | None:
+        """``complete`` (every robot's map shows no reachable frontier), ``incomplete``, or None (not exploring)."""
+        states = set(self.explore.values())
+        if not states or states == {"off"}:
+            return None
+        return "complete" if states == {"done"} else "incomplete"
 
     def has(self, tick: int, robot: int) -> bool:
         """Whether ``robot`` reported ``tick``."""
@@ -113,4 +125,6 @@ class AgentReports:
             "goals_total": sum(g[1] for g in self.goals.values()) if self.goals else None,
             "agent_invalid_messages": sum(self.invalid.values()),
             "guard_cuts": sum(self.guard_cuts.values()),
+            "exploration": self.explore_status(),
+            "goals_unreachable": sum(self.unreachable.values()),
         }

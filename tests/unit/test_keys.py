@@ -36,7 +36,8 @@ def test_sim_keys_follow_the_design_layout(topic: str, expected: str) -> None:
 
 
 def test_topic_lists_are_exactly_the_design_topics() -> None:
-    assert ROBOT_TOPICS == ("scan", "odom", "cmd_vel", "state", "est", "goal", "telemetry")
+    # DESIGN's topics plus "map" (map deltas between one-hop neighbours, exploration issue)
+    assert ROBOT_TOPICS == ("scan", "odom", "cmd_vel", "state", "est", "goal", "telemetry", "map")
     assert SIM_TOPICS == ("truth", "links", "clock")
 
 

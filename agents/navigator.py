@@ -1,0 +1,129 @@
+"""One robot's way to its goal on its own map: replanning, waypoints, frontier targets.
+
+Holds the planner and the exploration state; the node feeds it the map, the pose and
+the team's picks, and asks it for the waypoint, the path cost (role election) and the
+frontier target (exploration). No I/O.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+
+from realm_swarm.arraytypes import FloatArray
+from realm_swarm.config import Config
+from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
+from realm_swarm.mapping import OccupancyMap
+from realm_swarm.planner import GridPlanner, Plan, PlannerParams, waypoint
+
+log = logging.getLogger("realm.agent")
+
+
+class Navigator:
+    """Plans for robot ``robot_id`` on ``omap`` every ``planner.replan_every_ticks`` ticks."""
+
+    def __init__(self, cfg: Config, robot_id: int, omap: OccupancyMap) -> None:
+        self.cfg = cfg
+        self.robot_id = robot_id
+        self.map = omap
+        self.planner = GridPlanner(omap.spec, PlannerParams(
+            radius_m=cfg.robots.radius_m, clearance_m=cfg.planner.clearance_m, unknown_cost=cfg.planner.unknown_cost))
+        self.plan: Plan | None = None
+        self.plan_goal: tuple[float, float] | None = None
+        every = cfg.planner.replan_every_ticks
+        self.next_replan = robot_id * every // max(cfg.robots.count, 1) % every
+        """Replans are staggered over the team: robots that pick frontiers on the same tick
+        cannot see each other's new picks and all chose the same one (measured)."""
+        self.failures = 0
+        """Replans in a row that found no path to the current goal."""
+        self.target: Frontier | None = None
+        """Exploration: the frontier this robot is headed for."""
+        self.visited: list[tuple[float, float]] = []
+        """Exploration: frontier targets reached (not picked again)."""
+        self.no_frontier_since: float | None = None
+        self.plan_ms = 0.0
+
+    def due(self, tick: int) -> bool:
+        """Whether this tick replans."""
+        return tick >= self.next_replan
+
+    def replan(self, tick: int, position: FloatArray, goal: tuple[float, float] | None,
+               explore: tuple[float, list[Pick]] | None = None) -> None:
+        """Re-read the map and grow the cost field from ``position``; path to ``goal`` if any.
+
+        ``explore`` = (now [s], the team's picks): without a goal, re-pick the frontier
+        target first and plan to it.
+        """
+        start = time.perf_counter()
+        self.next_replan = tick + self.cfg.planner.replan_every_ticks
+        self.planner.set_map(self.map.occupied(), self.map.known())
+        self.plan = None
+        grown = self.planner.grow(position)
+        if not grown:
+            log.debug("robot %d: no free cell around its position on its map", self.robot_id)
+        if explore is not None and goal is None:
+            target = self.pick_frontier(*explore) if grown else self.target
+            goal = (target.x_m, target.y_m) if target is not None else None
+        self.plan_goal = goal
+        if grown and goal is not None:
+            self.plan = self.planner.path_to(np.array(goal), self.cfg.agent.goal_tolerance_m + 0.2)
+        if goal is not None:
+            self.failures = 0 if self.plan is not None else self.failures + 1
+        self.plan_ms = (time.perf_counter() - start) * 1e3
+
+    @property
+    def unreachable(self) -> bool:
+        """The current goal failed ``planner.unreachable_after`` replans in a row."""
+        return self.failures >= self.cfg.planner.unreachable_after
+
+    def cost_m(self, position: FloatArray, goal: tuple[float, float]) -> float:
+        """Path cost to ``goal`` [m] from the last plan, corrected for the distance driven since."""
+        if self.plan is None or self.plan_goal != goal:
+            return float(math.hypot(goal[0] - position[0], goal[1] - position[1]))
+        pts = self.plan.points
+        d = np.linalg.norm(pts - position, axis=1)
+        k = int(np.argmin(d))
+        rest = float(np.sum(np.linalg.norm(np.diff(pts[k:], axis=0), axis=1))) if pts.shape[0] > k + 1 else 0.0
+        return float(d[k]) + rest
+
+    def velocity(self, position: FloatArray, goal: tuple[float, float], speed_mps: float) -> FloatArray:
+        """Toward the waypoint on the plan (or straight at the goal without one) [m/s; world]."""
+        g = np.asarray(goal, dtype=float)
+        target = g
+        if self.plan is not None and self.plan_goal == goal and self.plan.points.shape[0] > 1:
+            target = waypoint(self.planner, position, self.plan, self.cfg.planner.lookahead_m)
+            if float(np.linalg.norm(target - position)) < 0.05:
+                target = g
+        delta = target - position
+        dist = float(np.linalg.norm(delta))
+        if dist < 1e-9:
+            return np.zeros(2)
+        to_goal = float(np.linalg.norm(g - position))
+        out: FloatArray = delta / dist * min(speed_mps, max(to_goal, 0.05))
+        return out
+
+    # ---- exploration ----------------------------------------------------------------
+    def pick_frontier(self, t_s: float, picks: list[Pick]) -> Frontier | None:
+        """Re-pick the frontier target from the field grown in the last ``replan``; None if none is left."""
+        e = self.cfg.explore
+        if self.planner.field is None:
+            return self.target
+        mask = frontier_mask(self.map.free(), self.map.known(), self.planner.blocked)
+        dist = self.planner.field * self.map.spec.cell_m
+        options = [f for f in frontiers(self.map.spec, mask, dist, e.min_frontier_cells)
+                   if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y in self.visited)]
+        keep = (self.target.x_m, self.target.y_m) if self.target is not None else None
+        self.target = choose(self.robot_id, options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m, keep)
+        if self.target is None:
+            if self.no_frontier_since is None:
+                self.no_frontier_since = t_s
+        else:
+            self.no_frontier_since = None
+        return self.target
+
+    def explore_done(self, t_s: float) -> bool:
+        """No reachable frontier on the map for ``explore.done_after_s``."""
+        return self.no_frontier_since is not None and t_s - self.no_frontier_since >= self.cfg.explore.done_after_s

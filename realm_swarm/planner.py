@@ -1,0 +1,230 @@
+"""Planning in partly unknown space, in the spirit of the FAR planner, with no I/O.
+
+Plan on the robot's current map with unknown cells traversable and occupied cells
+inflated by the robot's radius; cells near obstacles cost more (paths keep to the middle
+of corridors, where line of sight to the team is widest). Replanning is cheap (one
+Dijkstra field from the robot, numba-compiled), so the caller replans as the map grows.
+The robot steers to the farthest point of the path it can reach in a straight line
+(``waypoint``). A goal whose every cell near it is walled off is unreachable.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy import ndimage
+
+from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray
+from realm_swarm.mapping import GridSpec
+
+_SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """How the planner reads the map."""
+
+    radius_m: float = 0.3
+    """Robot radius [m]: cells closer than this (+ ``clearance_m``) to an obstacle are blocked."""
+    clearance_m: float = 0.1
+    """Extra gap to obstacles [m]."""
+    comfort_m: float = 0.8
+    """Cells within this of the blocked band cost up to ``1 + near_cost`` (keeps paths centred)."""
+    near_cost: float = 3.0
+    unknown_cost: float = 1.0
+    """Cost factor of an unknown cell (1: as free, the FAR planner's attemptable space)."""
+
+
+@njit(cache=True, nogil=True)
+def _dijkstra(cost: np.ndarray, blocked: np.ndarray, r0: int, c0: int) -> np.ndarray:  # pragma: no cover
+    """Path length field [cells x cost] from (r0, c0), 8-connected, no corner cutting; inf where unreachable."""
+    rows, cols = cost.shape
+    dist = np.full((rows, cols), np.inf)
+    dist[r0, c0] = 0.0
+    heap = [(0.0, r0 * cols + c0)]
+    drs = (-1, -1, -1, 0, 0, 1, 1, 1)
+    dcs = (-1, 0, 1, -1, 1, -1, 0, 1)
+    while heap:
+        d, k = heapq.heappop(heap)
+        r = k // cols
+        c = k % cols
+        if d > dist[r, c]:
+            continue
+        for m in range(8):
+            rr = r + drs[m]
+            cc = c + dcs[m]
+            if rr < 0 or rr >= rows or cc < 0 or cc >= cols or blocked[rr, cc]:
+                continue
+            diag = drs[m] != 0 and dcs[m] != 0
+            if diag and (blocked[r, cc] or blocked[rr, c]):
+                continue
+            step = 0.5 * (cost[r, c] + cost[rr, cc]) * (1.4142135623730951 if diag else 1.0)
+            nd = d + step
+            if nd < dist[rr, cc]:
+                dist[rr, cc] = nd
+                heapq.heappush(heap, (nd, rr * cols + cc))
+    return dist
+
+
+@njit(cache=True, nogil=True)
+def _descend(dist: np.ndarray, r: int, c: int, max_steps: int) -> np.ndarray:  # pragma: no cover
+    """Cells from (r, c) down the field to its zero, steepest neighbour each step."""
+    rows, cols = dist.shape
+    out = np.empty((max_steps + 1, 2), dtype=np.int64)
+    out[0, 0] = r
+    out[0, 1] = c
+    n = 1
+    for _ in range(max_steps):
+        if dist[r, c] == 0.0:
+            break
+        best = dist[r, c]
+        br, bc = r, c
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                rr = r + dr
+                cc = c + dc
+                if (dr or dc) and 0 <= rr < rows and 0 <= cc < cols and dist[rr, cc] < best:
+                    best = dist[rr, cc]
+                    br, bc = rr, cc
+        if br == r and bc == c:
+            break
+        r, c = br, bc
+        out[n, 0] = r
+        out[n, 1] = c
+        n += 1
+    return out[:n]
+
+
+@dataclass
+class Plan:
+    """A path [m; world] from the robot (first point) to the goal cell reached (last point)."""
+
+    points: FloatArray
+    length_m: float
+
+
+class GridPlanner:
+    """Blocked cells and costs of one map reading; Dijkstra fields from the robot."""
+
+    def __init__(self, spec: GridSpec, params: PlannerParams) -> None:
+        self.spec = spec
+        self.params = params
+        self.blocked: BoolArray = np.zeros((spec.rows, spec.cols), dtype=bool)
+        self.cost: FloatArray = np.ones((spec.rows, spec.cols))
+        self.field: FloatArray | None = None
+        self._origin: tuple[int, int] | None = None
+
+    def set_map(self, occupied: BoolArray, known: BoolArray) -> None:
+        """New map reading: (rows, cols) occupied and known (free or occupied) cells."""
+        p = self.params
+        s = self.spec.cell_m
+        if occupied.any():
+            gap = np.asarray(ndimage.distance_transform_edt(~occupied), dtype=np.float64) * s
+        else:
+            gap = np.full(occupied.shape, np.inf)
+        reach = p.radius_m + p.clearance_m
+        self.blocked = gap < reach
+        near = np.clip(1.0 - (gap - reach) / max(p.comfort_m, 1e-9), 0.0, 1.0)
+        cost = 1.0 + p.near_cost * near
+        self.cost = np.where(known, cost, cost * p.unknown_cost)
+        self.field = None
+        self._origin = None
+
+    def start_cell(self, position: FloatArray) -> tuple[int, int] | None:
+        """The robot's cell, or the nearest unblocked cell within 0.6 m when it is in the blocked band."""
+        rc = self.spec.cell_of(np.asarray(position, dtype=float))[0]
+        if not self.spec.inside(rc[None, :])[0]:
+            return None
+        r, c = int(rc[0]), int(rc[1])
+        if not self.blocked[r, c]:
+            return r, c
+        reach = math.ceil(0.6 / self.spec.cell_m)
+        r0, r1 = max(r - reach, 0), min(r + reach + 1, self.spec.rows)
+        c0, c1 = max(c - reach, 0), min(c + reach + 1, self.spec.cols)
+        free = np.argwhere(~self.blocked[r0:r1, c0:c1])
+        if free.size == 0:
+            return None
+        d = np.hypot(free[:, 0] + r0 - r, free[:, 1] + c0 - c)
+        k = int(np.argmin(d))
+        return int(free[k, 0] + r0), int(free[k, 1] + c0)
+
+    def grow(self, position: FloatArray) -> bool:
+        """Dijkstra field from the robot's cell; False if the robot is off the map or walled in."""
+        start = self.start_cell(position)
+        if start is None:
+            self.field = None
+            return False
+        self.field = _dijkstra(self.cost, self.blocked, start[0], start[1])
+        self._origin = start
+        return True
+
+    def distance_m(self, cells: IntArray) -> FloatArray:
+        """Path cost [m] of cells (N, 2) [row, col] from the robot (inf: unreachable); needs ``grow``."""
+        assert self.field is not None, "call grow() first"
+        rc = np.atleast_2d(cells)
+        inside = self.spec.inside(rc)
+        out = np.full(rc.shape[0], np.inf)
+        out[inside] = self.field[rc[inside, 0], rc[inside, 1]] * self.spec.cell_m
+        return out
+
+    def path_to(self, goal: FloatArray, tolerance_m: float) -> Plan | None:
+        """Cheapest path to the goal, or to the cheapest reachable cell within ``tolerance_m`` of it.
+
+        None when no cell that near the goal is reachable (the goal is walled off, or off the map).
+        """
+        assert self.field is not None, "call grow() first"
+        g = np.asarray(goal, dtype=float)
+        reach = max(math.ceil(tolerance_m / self.spec.cell_m), 0)
+        gr, gc = (int(v) for v in self.spec.cell_of(g)[0])
+        r0, r1 = max(gr - reach, 0), min(gr + reach + 1, self.spec.rows)
+        c0, c1 = max(gc - reach, 0), min(gc + reach + 1, self.spec.cols)
+        if r0 >= r1 or c0 >= c1:
+            return None
+        window = self.field[r0:r1, c0:c1]
+        rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
+        centres = self.spec.centre_of(np.column_stack((rr.ravel(), cc.ravel())))
+        near = (np.hypot(*(centres - g).T) <= max(tolerance_m, 0.5 * self.spec.cell_m * _SQRT2)).reshape(window.shape)
+        score = np.where(near, window, np.inf)
+        if not np.isfinite(score).any():
+            return None
+        k = int(np.argmin(score))
+        r, c = divmod(k, window.shape[1])
+        cells = _descend(self.field, r + r0, c + c0, self.spec.rows * self.spec.cols)[::-1]
+        pts = self.spec.centre_of(cells)
+        return Plan(pts, float(self.field[r + r0, c + c0] * self.spec.cell_m))
+
+    def segment_free(self, a: FloatArray, b: FloatArray) -> bool:
+        """Whether the straight segment a -> b [m; world] stays out of blocked cells."""
+        n = max(math.ceil(float(np.linalg.norm(np.asarray(b) - a)) / (0.5 * self.spec.cell_m)), 1)
+        t = np.linspace(0.0, 1.0, n + 1)[:, None]
+        cells = self.spec.cell_of(np.asarray(a) + t * (np.asarray(b) - np.asarray(a)))
+        inside = self.spec.inside(cells)
+        if not inside.all():
+            return False
+        return not bool(self.blocked[cells[:, 0], cells[:, 1]].any())
+
+
+def waypoint(planner: GridPlanner, position: FloatArray, plan: Plan, lookahead_m: float) -> FloatArray:
+    """The farthest point of ``plan`` within ``lookahead_m`` (path length) the robot reaches straight.
+
+    Falls back to the path's next cell when no farther point is in straight reach.
+    ``position`` (2,) [m; world] is only used when the path is empty.
+    """
+    pts = plan.points
+    if pts.shape[0] == 0:
+        out: FloatArray = np.asarray(position, dtype=float)
+        return out
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1) if pts.shape[0] > 1 else np.zeros(0)
+    along = np.concatenate(([0.0], np.cumsum(seg)))
+    last = int(np.searchsorted(along, lookahead_m, side="right")) - 1
+    # From the path's first cell: the robot itself may stand in the blocked band by a wall.
+    for k in range(max(last, 0), 0, -1):
+        if planner.segment_free(pts[0], pts[k]):
+            pick: FloatArray = pts[k]
+            return pick
+    nxt: FloatArray = pts[min(1, pts.shape[0] - 1)]
+    return nxt

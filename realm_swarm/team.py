@@ -1,0 +1,118 @@
+"""Team-wide facts by flooding: each robot's latest record, relayed hop by hop, with no I/O.
+
+A record says where a robot is headed, what its path there costs, and whether it is
+holding, exploring or done. Each robot writes its own record every tick and keeps, for
+every other robot, the record with the newest stamp it has heard (directly or relayed),
+and sends the whole table in its state. Over a connected team each table holds every
+robot's record at most ``diameter`` ticks old, so decisions computed from the table alone
+(``elect``) come out the same on every robot. One-hop comparison could crown two leaders
+(two robots, each nearest its goal among its own neighbours) and split the tree.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+HAS_TARGET = 1
+HOLDING = 2
+LEADS = 4
+"""The robot acts as the leader (it keeps the role until it holds its target: ``elect``)."""
+EXPLORE_DONE = 8
+"""The robot's map shows no reachable frontier."""
+
+_DTYPE = np.dtype([("robot", "<u2"), ("flags", "<u2"), ("stamp", "<i8"), ("x", "<f4"), ("y", "<f4"),
+                   ("cost", "<f4")])
+MAX_RECORDS = 256
+
+
+@dataclass(frozen=True)
+class Record:
+    """Robot ``robot``'s own account at its tick ``stamp``: target [m; world], cost [m], flags."""
+
+    robot: int
+    stamp: int
+    x_m: float = math.nan
+    y_m: float = math.nan
+    cost_m: float = -1.0
+    flags: int = 0
+
+    def has(self, flag: int) -> bool:
+        """Whether ``flag`` is set."""
+        return bool(self.flags & flag)
+
+
+class TeamTable:
+    """The newest record of each robot known to one robot."""
+
+    def __init__(self) -> None:
+        self.records: dict[int, Record] = {}
+
+    def put(self, rec: Record) -> bool:
+        """Keep ``rec`` if it is newer than the one held for its robot; True if it was."""
+        old = self.records.get(rec.robot)
+        if old is not None and old.stamp >= rec.stamp:
+            return False
+        self.records[rec.robot] = rec
+        return True
+
+    def merge(self, records: list[Record], skip: int) -> None:
+        """Take the newer of each relayed record (never robot ``skip``'s own, which it writes itself)."""
+        for rec in records:
+            if rec.robot != skip:
+                self.put(rec)
+
+    def fresh(self, now: int, max_age: int, alive: set[int]) -> list[Record]:
+        """Records of live robots at most ``max_age`` ticks older than ``now``."""
+        return [r for r in self.records.values() if r.robot in alive and now - r.stamp <= max_age]
+
+    def drop(self, robot: int) -> None:
+        """Forget a robot that is gone."""
+        self.records.pop(robot, None)
+
+    def to_bytes(self) -> bytes:
+        """Packed records (little-endian; 22 B each)."""
+        arr = np.zeros(len(self.records), dtype=_DTYPE)
+        for k, r in enumerate(sorted(self.records.values(), key=lambda r: r.robot)):
+            arr[k] = (r.robot, r.flags, r.stamp, r.x_m, r.y_m, r.cost_m)
+        return arr.tobytes()
+
+
+def parse_records(raw: object, max_robot: int) -> list[Record]:
+    """Decode a packed table; ValueError naming the problem."""
+    if not isinstance(raw, bytes | bytearray) or len(raw) % _DTYPE.itemsize:
+        raise ValueError(f"team table: expected packed records of {_DTYPE.itemsize} bytes")
+    arr = np.frombuffer(bytes(raw), dtype=_DTYPE)
+    if arr.shape[0] > MAX_RECORDS:
+        raise ValueError(f"team table: {arr.shape[0]} records (at most {MAX_RECORDS})")
+    if np.any(arr["robot"] > max_robot) or np.unique(arr["robot"]).shape[0] != arr.shape[0]:
+        raise ValueError(f"team table: robot ids must be distinct and at most {max_robot}")
+    if np.any(arr["stamp"] < 0) or np.any(arr["flags"] > 15):
+        raise ValueError("team table: negative stamp or unknown flags")
+    for name in ("x", "y"):
+        v = arr[name][~np.isnan(arr[name])]
+        if np.any(~np.isfinite(v)) or np.any(np.abs(v) > 1e6):
+            raise ValueError(f"team table: {name} must be NaN (no target) or finite within 1e6 m")
+    cost = arr["cost"]
+    if np.any(~np.isfinite(cost)) or np.any(cost < -1.0) or np.any(cost > 1e7):
+        raise ValueError("team table: cost must be finite in [-1, 1e7] m")
+    return [Record(int(a["robot"]), int(a["stamp"]), float(a["x"]), float(a["y"]), float(a["cost"]), int(a["flags"]))
+            for a in arr]
+
+
+def elect(records: list[Record]) -> int:
+    """The leader: once chosen, it leads until it holds its target or has none.
+
+    With no robot leading, the robot nearest its target among those that have one and are
+    not holding takes over (the paper's role rule, applied at hand-over only: re-electing
+    every tick from records one or more ticks old crowned two leaders whenever targets
+    changed). Of two robots that both claim the role (a transient), the cheaper keeps it.
+    -1 when no robot has a target.
+    """
+    cands = [r for r in records if r.has(HAS_TARGET) and not r.has(HOLDING) and r.cost_m >= 0]
+    if not cands:
+        return -1
+    leading = [r for r in cands if r.has(LEADS)]
+    return min(leading or cands, key=lambda r: (r.cost_m, r.robot)).robot

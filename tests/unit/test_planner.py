@@ -1,0 +1,118 @@
+import numpy as np
+
+from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
+from realm_swarm.mapping import GridSpec
+from realm_swarm.planner import GridPlanner, PlannerParams, waypoint
+from realm_swarm.team import HAS_TARGET, HOLDING, LEADS, Record, TeamTable, elect, parse_records
+
+SPEC = GridSpec(0.0, 0.0, 0.2, 64, 64)  # 12.8 x 12.8 m
+P = PlannerParams(radius_m=0.3, clearance_m=0.1)
+
+
+def maze() -> np.ndarray:
+    """Walls: a vertical wall at x = 6 m with one gap at y in [10, 11.4] m."""
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    occ[:, 30] = True
+    occ[50:57, 30] = False
+    return occ
+
+
+def test_planner_goes_round_the_wall_through_the_gap():
+    occ = maze()
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, np.ones_like(occ))
+    start, goal = np.array([2.0, 2.0]), np.array([10.0, 2.0])
+    assert g.grow(start)
+    plan = g.path_to(goal, 0.3)
+    assert plan is not None
+    assert np.linalg.norm(plan.points[-1] - goal) <= 0.3
+    assert plan.points[:, 1].max() > 10.0  # through the gap
+    # the straight distance is 8 m; round the wall it is at least 2 x hypot(4, 8.6)
+    assert plan.length_m >= 2 * np.hypot(4.0, 8.6) - 0.5
+    cells = SPEC.cell_of(plan.points)
+    assert not g.blocked[cells[:, 0], cells[:, 1]].any()
+
+
+def test_unknown_space_is_attemptable_and_replanning_sees_a_discovered_wall():
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    known = np.zeros_like(occ)  # nothing seen yet: plan straight through unknown space
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, known)
+    start, goal = np.array([2.0, 2.0]), np.array([10.0, 2.0])
+    g.grow(start)
+    first = g.path_to(goal, 0.3)
+    assert first is not None and first.length_m < 8.5
+    occ = maze()  # the corridor turns out blocked except for the gap
+    g.set_map(occ, np.ones_like(occ))
+    g.grow(start)
+    second = g.path_to(goal, 0.3)
+    assert second is not None and second.length_m > first.length_m + 5.0
+
+
+def test_walled_off_goal_is_unreachable():
+    occ = maze()
+    occ[50:57, 30] = True  # close the gap
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, np.ones_like(occ))
+    g.grow(np.array([2.0, 2.0]))
+    assert g.path_to(np.array([10.0, 2.0]), 0.3) is None
+
+
+def test_waypoint_is_the_farthest_straight_reachable_path_point():
+    occ = maze()
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, np.ones_like(occ))
+    start = np.array([2.0, 2.0])
+    g.grow(start)
+    plan = g.path_to(np.array([10.0, 2.0]), 0.3)
+    wp = waypoint(g, start, plan, lookahead_m=30.0)
+    assert g.segment_free(plan.points[0], wp)
+    assert wp[0] < 6.0  # not through the wall
+    assert np.linalg.norm(wp - start) > 3.0
+
+
+def test_frontiers_cluster_the_known_free_edge_and_picks_are_distinct():
+    known = np.zeros((SPEC.rows, SPEC.cols), bool)
+    known[:, :20] = True  # the west 4 m are seen and free
+    free = known.copy()
+    blocked = np.zeros_like(known)
+    blocked[30:34, :20] = True  # a wall splits the seen edge in two
+    mask = frontier_mask(free, known, blocked)
+    assert mask[:, 19].sum() == SPEC.rows - 4 and not mask[:, :19].any()
+    g = GridPlanner(SPEC, P)
+    g.set_map(np.zeros_like(known), known)
+    g.grow(np.array([1.0, 1.0]))
+    found = frontiers(SPEC, mask, g.field * SPEC.cell_m, min_cells=4)
+    assert len(found) == 2
+    assert all(abs(f.x_m - 3.9) < 0.2 for f in found)
+    a = choose(0, found, [], 3.0, 0.5, 10.0)
+    b = choose(1, found, [Pick(0, a.x_m, a.y_m, a.cost_m)], 3.0, 0.5, 10.0)
+    assert a is not None and b is not None and (a.x_m, a.y_m) != (b.x_m, b.y_m)
+
+
+def test_a_cheaper_bid_takes_the_frontier_and_ties_go_to_the_lower_id():
+    f = Frontier(5.0, 5.0, 4.0, 6.0)
+    assert choose(1, [f], [Pick(0, 5.2, 5.0, 4.0)], 3.0, 0.5, 10.0) is None
+    assert choose(1, [f], [Pick(0, 5.2, 5.0, 9.0)], 3.0, 0.5, 10.0) == f
+    assert choose(1, [f], [Pick(0, 5.0, 5.0, 6.0)], 3.0, 0.5, 10.0) is None
+    assert choose(0, [f], [Pick(1, 5.0, 5.0, 6.0)], 3.0, 0.5, 10.0) == f
+
+
+def test_team_table_keeps_the_newest_record_and_round_trips():
+    t = TeamTable()
+    assert t.put(Record(3, 10, 1.0, 2.0, 5.0, HAS_TARGET))
+    assert not t.put(Record(3, 9, 0.0, 0.0, 1.0, 0))
+    t.merge([Record(3, 12, 1.0, 2.0, 4.0, HAS_TARGET), Record(0, 99, flags=0)], skip=0)
+    assert t.records[3].stamp == 12 and 0 not in t.records
+    back = parse_records(t.to_bytes(), 1023)
+    assert back[0].robot == 3 and back[0].cost_m == 4.0 and back[0].has(HAS_TARGET)
+
+
+def test_election_is_the_nearest_to_its_target_and_the_leader_keeps_it_until_it_holds():
+    recs = [Record(0, 1, 0, 0, 5.0, HAS_TARGET), Record(1, 1, 0, 0, 3.0, HAS_TARGET), Record(2, 1)]
+    assert elect(recs) == 1
+    recs[0] = Record(0, 2, 0, 0, 5.0, HAS_TARGET | LEADS)
+    assert elect(recs) == 0  # the leader keeps the role
+    recs[0] = Record(0, 3, 0, 0, 0.1, HAS_TARGET | LEADS | HOLDING)
+    assert elect(recs) == 1  # ...until it holds its target
+    assert elect([Record(2, 1)]) == -1
