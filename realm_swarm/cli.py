@@ -155,11 +155,19 @@ def _launch(args: argparse.Namespace) -> int:
 
     cfg = resolve_config(args)
     out = Path(args.out) if args.out else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-    code = launch.main(cfg, args.config, list(args.overrides), out, args.lockstep, _stop_on_signals())
+    from realm_swarm.progress import Progress
+
+    code = launch.main(cfg, args.config, list(args.overrides), out, args.lockstep, _stop_on_signals(),
+                       record=not args.no_record, plots=not args.no_plots,
+                       progress=None if args.quiet else Progress("run", sys.stderr, args.progress_every))
     summary = out / "summary.json"
     if summary.exists():
         print(format_summary(json.loads(summary.read_text())))
         print(f"run directory: {out}")
+        if (out / "recording.rrd").exists():
+            print(f"recording: {out / 'recording.rrd'}  (open with: rerun {out / 'recording.rrd'})")
+        if (out / "plots").is_dir():
+            print(f"plots: {out / 'plots'}")
     return code
 
 
@@ -175,6 +183,46 @@ def _eval(args: argparse.Namespace) -> int:
         return 2
     print(evaluate.markdown(table))
     print(f"table: {out / 'table.md'} and {out / 'table.csv'}")
+    return 0
+
+
+def _swarm_config(args: argparse.Namespace) -> Config:
+    extra = [f"run.swarm={json.dumps(args.swarm)}"] if args.swarm else []
+    return resolve_config(args, extra)
+
+
+def _viz(args: argparse.Namespace) -> int:
+    from realm_swarm.viz import subscriber
+
+    cfg = _swarm_config(args)
+    if args.spawn:
+        sink = subscriber.Sink("spawn")
+    elif args.connect_viewer:
+        sink = subscriber.Sink("connect", args.connect_viewer)
+    else:
+        sink = subscriber.Sink("save", args.save or f"{cfg.run.swarm}.rrd")
+    base = Path(args.config).resolve().parent if args.config else None
+    return subscriber.main(cfg, sink, _stop_on_signals(), base, args.duration, draw_world=not args.no_world)
+
+
+def _status(args: argparse.Namespace) -> int:
+    from realm_swarm import status
+
+    cfg = _swarm_config(args)
+    expected = cfg.robots.count if args.config else 0
+    return status.main(cfg, _stop_on_signals(), args.once, args.wait, args.interval, expected)
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from realm_swarm.plots import render
+
+    try:
+        paths = render.render_run(Path(args.run_dir), Path(args.out) if args.out else None)
+    except (OSError, ValueError) as exc:
+        print(f"realm plot: {exc}", file=sys.stderr)
+        return 1
+    for path in paths:
+        print(path)
     return 0
 
 
@@ -214,6 +262,11 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")
     launch.add_argument("--lockstep", action="store_true", help="reproducible, faster than real time")
     launch.add_argument("--out", help="run directory (default runs/<timestamp>)")
+    launch.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
+    launch.add_argument("--no-plots", action="store_true", help="do not write the PNG plots at the end")
+    launch.add_argument("--quiet", action="store_true", help="no progress line")
+    launch.add_argument("--progress-every", type=float, default=10.0, metavar="S",
+                        help="seconds between progress lines when not on a terminal")
     add_common(launch)
     launch.set_defaults(func=_launch)
     ev = sub.add_parser("eval", help="run scenarios x controller variants x seeds headless; write a table")
@@ -232,6 +285,30 @@ def build_parser() -> argparse.ArgumentParser:
     goal.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the answer")
     add_common(goal)
     goal.set_defaults(func=_goal)
+    viz = sub.add_parser("viz", help="record a running swarm (over Zenoh) to rerun: an .rrd file or a viewer")
+    viz.add_argument("config", nargs="?", help="scenario TOML: swarm name, Zenoh settings and the world to draw")
+    viz.add_argument("--swarm", help="swarm name (default: run.swarm of the config)")
+    where = viz.add_mutually_exclusive_group()
+    where.add_argument("--save", metavar="FILE", help="write an .rrd file (default <swarm>.rrd)")
+    where.add_argument("--spawn", action="store_true", help="spawn a rerun viewer and stream to it")
+    where.add_argument("--connect-viewer", metavar="URL",
+                       help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    viz.add_argument("--duration", type=float, help="stop after this many seconds of wall time")
+    viz.add_argument("--no-world", action="store_true", help="do not draw the config's world")
+    add_common(viz)
+    viz.set_defaults(func=_viz)
+    status = sub.add_parser("status", help="live table of the robots of a swarm found over Zenoh")
+    status.add_argument("config", nargs="?", help="scenario TOML (its robots.count lists robots never seen)")
+    status.add_argument("--swarm", help="swarm name (default: run.swarm of the config)")
+    status.add_argument("--once", action="store_true", help="print one table and exit")
+    status.add_argument("--wait", type=float, default=3.0, help="--once: longest wait for the robots [s]")
+    status.add_argument("--interval", type=float, default=1.0, help="redraw period [s]")
+    add_common(status)
+    status.set_defaults(func=_status)
+    plot = sub.add_parser("plot", help="render the PNG plots of a run directory (metrics.jsonl, summary.json)")
+    plot.add_argument("run_dir")
+    plot.add_argument("--out", help="directory for the PNGs (default RUN_DIR/plots)")
+    plot.set_defaults(func=_plot)
     return parser
 
 

@@ -15,11 +15,14 @@ from pathlib import Path
 from typing import IO
 
 from realm_swarm.config import Config
+from realm_swarm.progress import MetricsTail, Progress, snapshot_from_record
 
 log = logging.getLogger("realm.launch")
 
 GRACE_S = 5.0
 """Wall time a process gets to stop after SIGINT before SIGKILL."""
+RECORDER_READY_S = 30.0
+"""Wall time the recorder gets to subscribe before the run starts without it."""
 
 
 def free_loopback_port() -> int:
@@ -50,6 +53,17 @@ def _stop(proc: subprocess.Popen[bytes], name: str) -> None:
         proc.wait(timeout=GRACE_S)
 
 
+def _wait_ready(proc: subprocess.Popen[bytes], log_path: Path, marker: str, stop: threading.Event) -> bool:
+    """Until ``marker`` shows in ``log_path`` (True), or the process ends, ``stop`` or the deadline (False)."""
+    deadline = time.monotonic() + RECORDER_READY_S
+    while time.monotonic() < deadline and proc.poll() is None:
+        if marker in log_path.read_text(errors="replace"):
+            return True
+        if stop.wait(0.05):
+            return False
+    return False
+
+
 def main(
     cfg: Config,
     config_path: str | None,
@@ -57,8 +71,16 @@ def main(
     out: Path,
     lockstep: bool,
     stop: threading.Event,
+    record: bool = True,
+    plots: bool = True,
+    progress: Progress | None = None,
 ) -> int:
-    """Run the scenario; returns the sim's exit code (non-zero when the run failed)."""
+    """Run the scenario; returns the sim's exit code (non-zero when the run failed).
+
+    ``record``: a separate ``realm viz`` process writes ``recording.rrd`` (it subscribes
+    before the sim starts; the sim connects to it, so no tick is missed). ``plots``: the
+    PNGs of ``realm plot`` are written to ``out/plots`` at the end.
+    """
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     port = free_loopback_port()
@@ -84,6 +106,19 @@ def main(
         files.append(f)
         return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=env)
 
+    recorder: subprocess.Popen[bytes] | None = None
+    if record:
+        from realm_swarm.viz.subscriber import READY
+
+        rec_port = free_loopback_port()
+        rec_net = [*net, "--listen", f"tcp/127.0.0.1:{rec_port}"] if net else []
+        recorder = spawn("recorder", [*base, "viz", *cfg_arg, *sets, "--save", str(out / "recording.rrd"), *rec_net])
+        if _wait_ready(recorder, logs / "recorder.out", READY, stop):
+            sim_net = [*sim_net, "--connect", f"tcp/127.0.0.1:{rec_port}"] if net else sim_net
+        else:
+            log.warning("the recorder did not come up (see logs/recorder.out); running without recording.rrd")
+            _stop(recorder, "recorder")
+            recorder = None
     mode = ["--lockstep"] if lockstep else []
     agent_mode = ["--set", "run.lockstep=true"] if lockstep else []
     wait = ["--set", "run.wait_for_team=true"]
@@ -95,6 +130,10 @@ def main(
     log.info("launched sim (pid %d) and %d robots; run directory %s", sim.pid, len(agents), out)
     started = time.monotonic()
     reported: set[int] = set()
+    tail = MetricsTail(out / "metrics.jsonl")
+    duration = cfg.run.duration_s if cfg.run.duration_s > 0 else None
+    goals_total = len(cfg.agent.goals) or None
+    rec_cpu: float | None = None
     try:
         while sim.poll() is None:
             if stop.wait(0.2):
@@ -105,12 +144,21 @@ def main(
                 if proc.poll() is not None and i not in reported:
                     reported.add(i)
                     log.warning("robot %d exited with code %s (see logs/agent%d.out)", i, proc.returncode, i)
+            if progress is not None and (rec := tail.last()) is not None:
+                progress.update(snapshot_from_record(rec, duration, goals_total))
     finally:
         elapsed = time.monotonic() - started
         cpu = {i: cpu_seconds(p.pid) for i, p in agents.items()}
         _stop(sim, "sim")
         for i, proc in agents.items():
             _stop(proc, f"robot {i}")
+        if recorder is not None:
+            rec_cpu = cpu_seconds(recorder.pid)
+            _stop(recorder, "recorder")
+        if progress is not None:
+            if (rec := tail.last()) is not None:
+                progress.update(snapshot_from_record(rec, duration, goals_total))
+            progress.close()
         for f in files:
             f.close()
     summary_path = out / "summary.json"
@@ -122,7 +170,17 @@ def main(
     summary["wall_time_s"] = round(elapsed, 3)
     known = [c for c in cpu.values() if c is not None]
     summary["robot_cpu_fraction_mean"] = round(sum(known) / len(known) / elapsed, 4) if known and elapsed else None
+    # The recorder's CPU includes its start-up (imports, drawing the world) before the run.
+    summary["recorder_cpu_fraction"] = round(rec_cpu / elapsed, 4) if rec_cpu is not None and elapsed else None
+    summary["recording"] = "recording.rrd" if recorder is not None and (out / "recording.rrd").exists() else None
     summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    if plots:
+        try:
+            from realm_swarm.plots.render import render_run
+
+            render_run(out)
+        except (OSError, ValueError) as exc:
+            log.warning("plots not written: %s", exc)
     if summary.get("status") != "completed":
         log.error("run %s: %s", summary.get("status"), summary.get("error"))
         return sim.returncode or 1

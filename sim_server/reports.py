@@ -1,8 +1,10 @@
 """The agent side of the run directory, from the robots' telemetry (the sim only records it).
 
 Per tick: the centralized lambda2 and v2 of the A_ij the agents report (symmetrised), each
-robot's estimate, and false edges (beta_ij > 0 where the true segment is occluded). Over
-the run: estimator error percentiles, control step times, bytes per robot per second.
+robot's estimate, |u_c| and |u_n| [m/s] per robot, the leader's id (lowest id claiming the
+role; null if none), goals reached so far and in all, and false edges (beta_ij > 0 where
+the true segment is occluded). Over the run: estimator error percentiles, control step
+times, bytes per robot per second.
 """
 
 from __future__ import annotations
@@ -65,6 +67,11 @@ class AgentReports:
             "lambda2_est": {str(i): t.lambda2_est for i, t in sorted(tels.items())},
             "v2_est": {str(i): t.v2 for i, t in sorted(tels.items())},
             "trusted": {str(i): t.trusted for i, t in sorted(tels.items())},
+            "uc_norm": {str(i): t.uc_norm for i, t in sorted(tels.items())},
+            "un_norm": {str(i): t.un_norm for i, t in sorted(tels.items())},
+            "leader": min((i for i, t in tels.items() if t.role == "leader"), default=None),
+            "goals_reached": sum(t.goals_reached for t in tels.values()) if tels else None,
+            "goals_total": sum(t.goals_total for t in tels.values()) if tels else None,
             "false_edges": 0,
         }
         if not tels:

@@ -97,7 +97,8 @@ class RunDir:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         (self.path / "logs").mkdir(parents=True, exist_ok=True)
-        self._metrics: TextIO = (self.path / "metrics.jsonl").open("w", encoding="utf-8")
+        # Line-buffered: progress readers and tests follow the file while the run goes on.
+        self._metrics: TextIO = (self.path / "metrics.jsonl").open("w", encoding="utf-8", buffering=1)
 
     def write_config(self, text: str) -> None:
         """Store the resolved config."""

@@ -280,6 +280,23 @@ class VisibleRegion:
         val, grad = sign * dist, sign[:, None] * unit
         return (float(val[0]), grad[0]) if single else (val, grad)
 
+    def boundary_polygon(self, spacing: float = 0.25, clip_m: float | None = None) -> FloatArray:
+        """The 2D region's boundary as a closed polygon (S, 2) [m; body frame], counter-clockwise.
+
+        The back-flipped hull, sampled about every ``spacing`` metres (a flat facet maps
+        back to a curve). Where the viewpoint is a hull vertex the region is unbounded;
+        ``clip_m`` (default ``max_range``) pulls such far samples in to that distance.
+        """
+        if self.dim != 2:
+            raise ValueError("boundary_polygon: the region is 3D; use the boundary mesh")
+        spacing = positive_scalar("spacing", spacing)
+        clip = self.max_range if clip_m is None else positive_scalar("clip_m", clip_m)
+        pts = self._boundary(spacing)
+        norms = np.linalg.norm(pts, axis=1)
+        scale = np.minimum(1.0, clip / np.maximum(norms, 1e-300))
+        out: FloatArray = pts * scale[:, None]
+        return out
+
     def _boundary(self, spacing: float) -> FloatArray:
         cache = self._boundary_cache
         if spacing not in cache:
