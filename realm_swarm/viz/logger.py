@@ -96,6 +96,8 @@ class LoggerCounts:
     telemetry: int = 0
     ticks_flushed: int = 0
     bad_regions: int = 0
+    repeats: int = 0
+    """Messages for a tick already logged (a lockstep sim resends a tick's truth), skipped."""
 
 
 class SwarmLogger:
@@ -109,6 +111,8 @@ class SwarmLogger:
         self._ticks: dict[int, _Tick] = {}
         self._prev_true: set[tuple[int, int]] | None = None
         self._last_flushed = -1
+        self._last_truth = -1
+        self._last_state: dict[int, int] = {}
         # +y up on screen: rerun's 2D views draw +y downwards.
         rec.log(entities.WORLD, rr.Transform3D(mat3x3=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]), static=True)
         rec.log(entities.LAMBDA2_TRUE, rr.SeriesLines(colors=[[0, 0, 0]], names=["true lambda2"], widths=[2.0]),
@@ -181,7 +185,11 @@ class SwarmLogger:
 
     # ---- messages -----------------------------------------------------------------------
     def on_truth(self, msg: TruthMsg, wall_s: float) -> None:
-        """The sim's ground truth of one tick."""
+        """The sim's ground truth of one tick (a repeat of a tick already logged is skipped)."""
+        if msg.tick <= self._last_truth:
+            self.counts.repeats += 1
+            return
+        self._last_truth = msg.tick
         self.counts.truths += 1
         self._at(msg.tick, msg.t_s, wall_s)
         ids = sorted(msg.positions)
@@ -198,6 +206,10 @@ class SwarmLogger:
 
     def on_state(self, st: State, wall_s: float) -> None:
         """One robot's state: pose, heading, region (back-flipped hull) and trail."""
+        if st.tick <= self._last_state.get(st.robot_id, -1):
+            self.counts.repeats += 1
+            return
+        self._last_state[st.robot_id] = st.tick
         self.counts.states += 1
         self._at(st.tick, st.t_s, wall_s)
         rgb = robot_rgb(st.robot_id)
@@ -223,12 +235,15 @@ class SwarmLogger:
 
     def on_telemetry(self, tel: Telemetry, wall_s: float) -> None:
         """One robot's telemetry; held until its tick is complete."""
+        slot = self._ticks.get(tel.tick)
+        if slot is not None and tel.robot_id in slot.tels:
+            self.counts.repeats += 1
+            return
         self.counts.telemetry += 1
         if tel.tick <= self._last_flushed:
             self._log_robot_series(tel, wall_s)  # its tick's edges are out already
             return
-        slot = self._ticks.setdefault(tel.tick, _Tick(wall_s=wall_s))
-        slot.tels[tel.robot_id] = tel
+        self._ticks.setdefault(tel.tick, _Tick(wall_s=wall_s)).tels[tel.robot_id] = tel
 
     def flush(self) -> None:
         """Log every held tick (call at the end)."""

@@ -133,8 +133,9 @@ def main(cfg: Config, sink: Sink, stop: threading.Event, base: Path | None = Non
     elapsed = time.monotonic() - started
     c = logger.counts
     log.info(
-        "viz done: %d truths, %d states, %d telemetry, %d ticks, %d invalid; cpu %.2fs over %.1fs wall (%.1f%%)",
-        c.truths, c.states, c.telemetry, c.ticks_flushed, sub.invalid_messages if sub else 0,
+        "viz done: %d truths, %d states, %d telemetry, %d ticks, %d invalid, %d repeats skipped; "
+        "cpu %.2fs over %.1fs wall (%.1f%%)",
+        c.truths, c.states, c.telemetry, c.ticks_flushed, sub.invalid_messages if sub else 0, c.repeats,
         time.process_time() - cpu0, elapsed, 100.0 * (time.process_time() - cpu0) / max(elapsed, 1e-9),
     )
     return 0

@@ -1,0 +1,166 @@
+"""rerun recordings, `realm status` and plots against real sim and robot processes over Zenoh."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import uuid
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from realm_swarm.plots.render import SIZES
+from tests.integration.procs import ROOT, free_port, loopback_args, running, spawn, wait_for
+from tests.rrd import read_rrd
+
+
+def test_a_short_launch_records_robots_regions_edges_and_lambda2_and_writes_the_plots(tmp_path):
+    cfg = tmp_path / "scenario.toml"
+    cfg.write_text(
+        f'[run]\nswarm = "t{uuid.uuid4().hex[:8]}"\nduration_s = 3.0\n[robots]\ncount = 3\n'
+        "starts = [[3.0, 5.0], [5.0, 5.0], [7.0, 5.0]]\n[[agent.goals]]\nrobot = 0\nx = 6.0\ny = 6.0\n"
+    )
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "realm_swarm.cli", "launch", str(cfg), "--lockstep", "--out", str(out),
+         "--progress-every", "1"],
+        cwd=ROOT, capture_output=True, text=True, timeout=180,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    # Progress went to stderr as plain lines (not a TTY here), the summary names the recording.
+    assert re.search(r"run  t=\d+\.\d/3s", proc.stderr), proc.stderr[-2000:]
+    assert "\r" not in proc.stderr
+    assert f"recording: {out / 'recording.rrd'}" in proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["recording"] == "recording.rrd" and summary["ticks"] == 30
+    assert 0.0 < summary["recorder_cpu_fraction"] < 2.0
+    metrics = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    ticks = [m["tick"] for m in metrics]
+
+    rows, static = read_rrd(out / "recording.rrd")
+    assert {"/world", "/world/map"} <= static
+    # Every tick the sim ran is in the recording, once: the recorder subscribed before tick 0.
+    assert rows["/plots/lambda2/true"]["tick"] == ticks
+    true_l2 = [v[0] for v in rows["/plots/lambda2/true"]["Scalars:scalars"]]
+    assert np.allclose(true_l2, [m["true_lambda2"] for m in metrics])
+    assert max(true_l2) > 0.1
+    for i in range(3):
+        robot = rows[f"/world/robots/{i}"]
+        assert robot["tick"] == ticks
+        assert all(lab == [str(i)] for lab in robot["Points2D:labels"])
+        xy = np.array([p[0] for p in robot["Points2D:positions"]])
+        want = np.array([m["positions"][str(i)] for m in metrics])
+        assert np.abs(xy - want).max() < 0.05  # the robot's state pose is the sim's pose of the tick
+        region = rows[f"/world/robots/{i}/region"]
+        assert region["tick"] == ticks
+        for k, strips in enumerate(region["LineStrips2D:strips"]):
+            ring = np.array(strips[0])
+            assert ring.shape[0] >= 4 and np.allclose(ring[0], ring[-1])  # closed polygon
+            reach = np.linalg.norm(ring - xy[k], axis=1)
+            assert reach.max() <= 10.0 + 0.05 and reach.min() > 0.2  # within lidar range, not on the robot
+        est = rows[f"/plots/lambda2/est/{i}"]
+        assert est["tick"] == ticks
+        recorded = dict(zip(est["tick"], (v[0] for v in est["Scalars:scalars"]), strict=True))
+        # The sim records a robot's telemetry once it has heard from it; the recorder hears every one.
+        sim_side = {m["tick"]: m["lambda2_est"][str(i)] for m in metrics if str(i) in m["lambda2_est"]}
+        assert len(sim_side) >= len(ticks) - 2
+        assert all(math.isclose(recorded[k], v, rel_tol=1e-12) for k, v in sim_side.items())
+        assert len(rows[f"/plots/uc/{i}"]["tick"]) == len(ticks)
+    edges = rows["/world/edges/weighted"]
+    assert edges["tick"] == ticks
+    # Three robots 2 m apart in one room: the agents' graph is complete, each edge labelled with its A_ij.
+    last = edges["LineStrips2D:labels"][-1]
+    assert sorted(lab.split()[0] for lab in last) == ["0-1", "0-2", "1-2"]
+    assert all(0.0 < float(lab.split("A=")[1]) <= 1.0 for lab in last)
+    assert all(s == [] or s is None for s in rows["/world/edges/false"]["LineStrips2D:strips"])
+    weighted = [v[0] for v in rows["/plots/lambda2/weighted"]["Scalars:scalars"]]
+    assert np.allclose(weighted[-1], metrics[-1]["weighted_lambda2"])
+    assert all(v[0] == 0 for v in rows["/plots/leader"]["Scalars:scalars"])
+
+    for name, (w, h) in SIZES.items():
+        path = out / "plots" / name
+        assert path.stat().st_size > 10_000, name
+        with Image.open(path) as im:
+            assert im.size == (w, h), name
+    # The metrics carry what the control plots need.
+    assert set(metrics[-1]["uc_norm"]) == {"0", "1", "2"} and metrics[-1]["leader"] == 0
+
+
+@pytest.fixture(scope="module")
+def swarm(tmp_path_factory):
+    """A real-time sim and three robots (held still: no goals, no connectivity gain)."""
+    tmp = tmp_path_factory.mktemp("swarm")
+    name = f"t{uuid.uuid4().hex[:8]}"
+    port = free_port()
+    common = ["--set", f'run.swarm="{name}"', "--set", "robots.count=3", "--set", "agent.k_c=0.0",
+              "--set", "robots.starts=[[3.0, 5.0], [5.0, 5.0], [7.0, 5.0]]"]
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", *common, *loopback_args(port, listen=True)],
+                tmp / "sim.log")
+    agents = [spawn(["-m", "realm_swarm.cli", "agent", "--id", str(i), *common, *loopback_args(port, listen=False)],
+                    tmp / f"agent{i}.log") for i in range(3)]
+    with running(sim, *agents):
+        for i in range(3):
+            wait_for(lambda i=i: "up in swarm" in (tmp / f"agent{i}.log").read_text(), 60, f"robot {i} to start")
+        yield {"tmp": tmp, "name": name, "port": port, "agents": agents, "common": common}
+
+
+def _tool(swarm, *args: str) -> list[str]:
+    """Arguments of ``python`` for a realm tool attached to the swarm."""
+    return ["-m", "realm_swarm.cli", *args, "--swarm", swarm["name"], *loopback_args(swarm["port"], listen=False)]
+
+
+def test_realm_viz_save_attached_to_a_running_swarm_writes_a_readable_recording(swarm):
+    rrd = swarm["tmp"] / "live.rrd"
+    log = swarm["tmp"] / "viz.log"
+    viz = spawn(_tool(swarm, "viz", "--save", str(rrd), "--duration", "4", *swarm["common"]), log)
+    with running(viz):
+        wait_for(lambda: "viz: subscribed" in log.read_text(), 60, "realm viz to subscribe")
+        wait_for(lambda: viz.poll() is not None, 60, "realm viz to end after its 4 s")
+    assert viz.returncode == 0, log.read_text()[-2000:]
+    done = re.search(r"viz done: (\d+) truths, (\d+) states, (\d+) telemetry, \d+ ticks, (\d+) invalid",
+                     log.read_text())
+    assert done, log.read_text()[-2000:]
+    truths, states, _, invalid = (int(g) for g in done.groups())
+    assert truths >= 10 and invalid == 0  # 10 Hz for 4 s
+    rows, _ = read_rrd(rrd)
+    assert len(rows["/plots/lambda2/true"]["tick"]) == truths
+    assert sum(len(rows[f"/world/robots/{i}"]["tick"]) for i in range(3)) == states
+    for i, start in enumerate(([3.0, 5.0], [5.0, 5.0], [7.0, 5.0])):
+        xy = np.array([p[0] for p in rows[f"/world/robots/{i}"]["Points2D:positions"]])
+        assert xy.shape[0] >= 3 and np.abs(xy - start).max() < 1.0
+        assert len(rows[f"/world/robots/{i}/region"]["tick"]) == xy.shape[0]
+    ticks = rows["/plots/lambda2/true"]["tick"]
+    assert ticks == sorted(set(ticks)) and ticks[-1] - ticks[0] >= len(ticks) - 1
+
+
+def test_realm_status_lists_every_robot_and_marks_a_sigkilled_one_gone(swarm):
+    once = subprocess.run([sys.executable, *_tool(swarm, "status", "--once", "--wait", "20")], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert once.returncode == 0, once.stderr[-2000:]
+    table = {line.split()[0]: line.split() for line in once.stdout.splitlines()[2:]}
+    assert sorted(table) == ["0", "1", "2"], once.stdout
+    for i in "012":
+        assert table[i][1] == "yes", once.stdout
+        assert sorted(table[i][2].split(",")) == sorted(j for j in "012" if j != i), once.stdout  # neighbours
+    log = swarm["tmp"] / "status.log"
+    live = spawn(_tool(swarm, "status", "--interval", "0.5"), log)
+    with running(live):
+        wait_for(lambda: "3 alive of 3" in log.read_text(), 30, "the live table to show three robots")
+        victim = swarm["agents"][2]
+        killed = time.monotonic()
+        os.kill(victim.pid, signal.SIGKILL)
+        wait_for(lambda: "robot 2: gone" in log.read_text(), 10, "status to mark robot 2 gone")
+        latency = time.monotonic() - killed
+        wait_for(lambda: "2 alive of 3" in log.read_text(), 10, "a table with robot 2 gone")
+    assert latency < 2.0, latency
+    last = log.read_text().split("swarm ")[-1]
+    row2 = next(line for line in last.splitlines() if line.startswith("2 "))
+    assert row2.split()[1] == "gone"
+    print(f"status marked the SIGKILLed robot gone after {latency * 1e3:.0f} ms")
