@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint bench demo clean
+.PHONY: test lint bench demo docs-picture clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,11 @@ bench: $(STAMP)
 # The paper's navigation demo on the built-in office: sim + 4 robot processes, lockstep, headless.
 demo: $(STAMP)
 	$(BIN)/realm launch configs/demo.toml --lockstep --out runs/demo
+
+# The README's picture: the demo run's map, trajectories and connectivity graph (runs the demo if needed).
+docs-picture: $(STAMP)
+	test -f runs/demo/metrics.jsonl || $(MAKE) demo
+	$(BIN)/realm plot runs/demo --picture docs/demo-map.png
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

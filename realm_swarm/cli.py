@@ -217,7 +217,10 @@ def _plot(args: argparse.Namespace) -> int:
     from realm_swarm.plots import render
 
     try:
-        paths = render.render_run(Path(args.run_dir), Path(args.out) if args.out else None)
+        if args.picture:
+            paths = [render.render_picture(Path(args.run_dir), Path(args.picture))]
+        else:
+            paths = render.render_run(Path(args.run_dir), Path(args.out) if args.out else None)
     except (OSError, ValueError) as exc:
         print(f"realm plot: {exc}", file=sys.stderr)
         return 1
@@ -308,6 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="render the PNG plots of a run directory (metrics.jsonl, summary.json)")
     plot.add_argument("run_dir")
     plot.add_argument("--out", help="directory for the PNGs (default RUN_DIR/plots)")
+    plot.add_argument("--picture", metavar="FILE", help="write only the map figure, to FILE (the README picture)")
     plot.set_defaults(func=_plot)
     return parser
 

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from realm_swarm.config import ConfigError, load_config, read_toml_file
+from realm_swarm.progress import Progress, Snapshot
 
 log = logging.getLogger("realm.eval")
 
@@ -108,8 +109,9 @@ def load_suite(path: Path) -> Suite:
     return Suite(tuple(seeds), ticks, scenarios, variants)
 
 
-def run_one(config: Path, overrides: list[str], seed: int, ticks: int) -> dict[str, Any]:
-    """One lockstep run in process; the summary fields the table needs."""
+def run_one(config: Path, overrides: list[str], seed: int, ticks: int, progress: Progress | None = None
+            ) -> dict[str, Any]:
+    """One lockstep run in process; the summary fields the table needs (``progress`` shown per tick)."""
     from agents.harness import InProcessTeam
     from sim_server.sim import load_world
 
@@ -124,6 +126,12 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int) -> dict[s
         connected += bool(entry.obs.truth.connected)
         for tel in entry.telemetry:
             false_edges += sum(1 for j, b in tel.beta.items() if b > 0 and not entry.obs.truth.los[tel.robot_id, j])
+        if progress is not None:
+            progress.update(Snapshot(
+                tick * cfg.run.dt_s, ticks * cfg.run.dt_s, entry.obs.coverage, entry.obs.truth.lambda2,
+                entry.obs.truth.connected, sum(n.goals_reached for n in team.nodes),
+                sum(n.goals_total for n in team.nodes),
+            ))
         with_goals = [n for n in team.nodes if n.goals_total]
         if with_goals and all(not n.goals for n in with_goals):
             done_at = tick * cfg.run.dt_s
@@ -142,8 +150,9 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int) -> dict[s
     }
 
 
-def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] | None = None) -> list[dict[str, Any]]:
-    """Run every (scenario, variant, seed) of the suite; write summaries and the table."""
+def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] | None = None,
+              show: bool = True) -> list[dict[str, Any]]:
+    """Run every (scenario, variant, seed) of the suite; write summaries and the table (``show``: progress)."""
     suite = load_suite(path)
     if seeds:
         suite = Suite(tuple(seeds), suite.ticks, suite.scenarios, suite.variants)
@@ -162,11 +171,14 @@ def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] |
             run_dir = out / scenario.name / variant.name / f"seed{seed}"
             run_dir.mkdir(parents=True, exist_ok=True)
             overrides = [*scenario.overrides, *variant.overrides]
+            progress = Progress(f"[{done + 1}/{total}] {scenario.name}/{variant.name}/seed{seed}") if show else None
             try:
-                summary = run_one(scenario.config, overrides, seed, suite.ticks)
+                summary = run_one(scenario.config, overrides, seed, suite.ticks, progress)
                 summary["status"] = "completed"
             except (ConfigError, ValueError, OSError) as exc:
                 summary = {"status": "failed", "error": str(exc)}
+            if progress is not None:
+                progress.close()
             summary.update(scenario=scenario.name, variant=variant.name, seed=seed, overrides=overrides)
             (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             rows.append(summary)

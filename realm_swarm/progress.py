@@ -33,16 +33,18 @@ class Snapshot:
     goals_total: int | None = None
 
 
-def eta_s(snap: Snapshot, wall_elapsed_s: float) -> float | None:
-    """Wall seconds left at the current sim rate until the cap (an upper bound when goals end a run early)."""
-    if snap.duration_s is None or snap.t_s <= 0.0 or wall_elapsed_s <= 0.0:
+def eta_s(snap: Snapshot, rate: float | None) -> float | None:
+    """Wall seconds left until the sim time cap at ``rate`` [sim s per wall s].
+
+    An upper bound when goals end a run early; None when the cap or the rate is unknown.
+    """
+    if snap.duration_s is None or rate is None or rate <= 0.0:
         return None
-    rate = snap.t_s / wall_elapsed_s
     return max(snap.duration_s - snap.t_s, 0.0) / rate
 
 
-def format_line(label: str, snap: Snapshot, wall_elapsed_s: float) -> str:
-    """One progress line."""
+def format_line(label: str, snap: Snapshot, wall_elapsed_s: float, rate: float | None = None) -> str:
+    """One progress line; ``rate`` [sim s per wall s] gives the ETA."""
     parts = [label] if label else []
     cap = f"/{snap.duration_s:.0f}" if snap.duration_s else ""
     parts.append(f"t={snap.t_s:.1f}{cap}s")
@@ -52,7 +54,7 @@ def format_line(label: str, snap: Snapshot, wall_elapsed_s: float) -> str:
         parts.append(f"lambda2 {snap.lambda2:.3f}" + ("" if snap.connected in (None, True) else " SPLIT"))
     if snap.goals_total:
         parts.append(f"goals {snap.goals_reached or 0}/{snap.goals_total}")
-    eta = eta_s(snap, wall_elapsed_s)
+    eta = eta_s(snap, rate)
     parts.append(f"wall {wall_elapsed_s:.0f}s")
     if eta is not None:
         parts.append(f"eta <= {eta:.0f}s")
@@ -72,6 +74,8 @@ class Progress:
         self.started = clock()
         self._next = self.started
         self._last: Snapshot | None = None
+        self._first: tuple[float, float] | None = None
+        """(wall [s], sim time [s]) of the first snapshot: the rate leaves out the start-up."""
         self._width = 0
         self.lines = 0
         """Lines (or TTY redraws) written so far."""
@@ -80,10 +84,14 @@ class Progress:
         """Show ``snap`` if the period has passed (or ``force``)."""
         self._last = snap
         now = self.clock()
+        if self._first is None:
+            self._first = (now, snap.t_s)
         if not force and now < self._next:
             return
         self._next = now + self.period_s
-        line = format_line(self.label, snap, now - self.started)
+        wall0, sim0 = self._first
+        rate = (snap.t_s - sim0) / (now - wall0) if now > wall0 and snap.t_s > sim0 else None
+        line = format_line(self.label, snap, now - self.started, rate)
         if self.tty:
             pad = max(self._width - len(line), 0)
             self.stream.write("\r" + line + " " * pad)

@@ -73,7 +73,7 @@ def lambda2_figure(s: RunSeries, path: Path) -> Path:
     ax.set_ylabel("lambda2")
     ax.set_title("algebraic connectivity")
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    ax.legend(loc="lower right", fontsize=8, ncol=2, framealpha=0.8)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -232,3 +232,18 @@ def render_run(run_dir: Path, out: Path | None = None) -> list[Path]:
         map_figure(series, world, out / "map.png"),
         snapshots_figure(series, world, out / "snapshots.png"),
     ]
+
+
+def render_picture(run_dir: Path, path: Path) -> Path:
+    """Only the map figure of ``run_dir``, to ``path`` (the README's picture)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    summary_path = run_dir / "summary.json"
+    title = ""
+    if summary_path.is_file():
+        import json
+
+        s = json.loads(summary_path.read_text())
+        title = (f"{s.get('world', '')}: {s.get('robots')} robots, {s.get('sim_time_s', 0):.0f} s, "
+                 f"goals {s.get('goals_reached')}/{s.get('goals_total')}, "
+                 f"LoS-connected {float(s.get('connected_fraction') or 0):.0%} of ticks")
+    return map_figure(load(run_dir / "metrics.jsonl"), load_run_world(run_dir), path, title)

@@ -31,19 +31,27 @@ PALETTE = np.array(
     dtype=np.uint8,
 )
 """Robot colours by id (cycled)."""
-FALSE_EDGE_RGB = (255, 0, 255)
-LOST_EDGE_RGB = (255, 0, 0)
-TRUE_EDGE_RGB = (160, 160, 160)
+
+
+def packed(r: int, g: int, b: int) -> np.ndarray:
+    """One opaque colour as rerun's packed 0xRRGGBBAA (1,) uint32 (the cheapest form to log)."""
+    return np.array([(r << 24) | (g << 16) | (b << 8) | 0xFF], dtype=np.uint32)
+
+
+FALSE_EDGE = packed(255, 0, 255)
+LOST_EDGE = packed(255, 0, 0)
+TRUE_EDGE = packed(160, 160, 160)
+BLACK = packed(0, 0, 0)
+_ROBOT_COLOURS = [packed(int(c[0]), int(c[1]), int(c[2])) for c in PALETTE]
 TRAIL_EVERY = 10
 """Log a robot's trail (up to 256 points) every this many ticks, not every tick."""
 TICKS_HELD = 2
 """A tick's agent side is logged when a truth this many ticks later has arrived."""
 
 
-def robot_rgb(robot_id: int) -> tuple[int, int, int]:
-    """The colour of robot ``robot_id``."""
-    c = PALETTE[robot_id % PALETTE.shape[0]]
-    return int(c[0]), int(c[1]), int(c[2])
+def robot_colour(robot_id: int) -> np.ndarray:
+    """The colour of robot ``robot_id``, packed (see ``packed``)."""
+    return _ROBOT_COLOURS[robot_id % len(_ROBOT_COLOURS)]
 
 
 def weight_rgb(a: FloatArray) -> np.ndarray:
@@ -113,6 +121,7 @@ class SwarmLogger:
         self._last_flushed = -1
         self._last_truth = -1
         self._last_state: dict[int, int] = {}
+        self._styled: set[int] = set()
         # +y up on screen: rerun's 2D views draw +y downwards.
         rec.log(entities.WORLD, rr.Transform3D(mat3x3=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]), static=True)
         rec.log(entities.LAMBDA2_TRUE, rr.SeriesLines(colors=[[0, 0, 0]], names=["true lambda2"], widths=[2.0]),
@@ -165,7 +174,7 @@ class SwarmLogger:
         """A robot's frontier cells or cluster centres (F, 2) [m; world]."""
         self._at(tick, t_s, wall_s)
         self.rec.log(entities.robot_part(robot_id, "frontiers"),
-                     rr.Points2D(np.asarray(points).reshape(-1, 2), colors=[robot_rgb(robot_id)], radii=[0.08]))
+                     rr.Points2D(np.asarray(points).reshape(-1, 2), colors=robot_colour(robot_id), radii=[0.08]))
 
     def log_target(self, robot_id: int, tick: int, t_s: float, wall_s: float, xy: tuple[float, float] | None) -> None:
         """A robot's assigned target [m; world]; None clears it."""
@@ -174,14 +183,15 @@ class SwarmLogger:
         if xy is None:
             self.rec.log(path, rr.Clear(recursive=False))
             return
-        self.rec.log(path, rr.Points2D([xy], colors=[robot_rgb(robot_id)], radii=[0.25], labels=[f"target {robot_id}"]))
+        self.rec.log(path, rr.Points2D([xy], colors=robot_colour(robot_id), radii=[0.25],
+                                       labels=[f"target {robot_id}"]))
 
     def log_path(self, robot_id: int, tick: int, t_s: float, wall_s: float, waypoints: FloatArray) -> None:
         """A robot's planned path (P, 2) [m; world]."""
         self._at(tick, t_s, wall_s)
         strip = np.asarray(waypoints).reshape(-1, 2)
         self.rec.log(entities.robot_part(robot_id, "path"),
-                     rr.LineStrips2D([strip], colors=[robot_rgb(robot_id)], radii=[0.04]))
+                     rr.LineStrips2D([strip], colors=robot_colour(robot_id), radii=[0.04]))
 
     # ---- messages -----------------------------------------------------------------------
     def on_truth(self, msg: TruthMsg, wall_s: float) -> None:
@@ -194,11 +204,11 @@ class SwarmLogger:
         self._at(msg.tick, msg.t_s, wall_s)
         ids = sorted(msg.positions)
         xy = np.array([msg.positions[i] for i in ids], dtype=np.float64).reshape(-1, 2)
-        self.rec.log(entities.TRUTH_POSITIONS, rr.Points2D(xy, radii=[0.06], colors=[[0, 0, 0]]))
+        self.rec.log(entities.TRUTH_POSITIONS, rr.Points2D(xy, radii=[0.06], colors=BLACK))
         self.rec.log(entities.LAMBDA2_TRUE, rr.Scalars(msg.true_lambda2))
         self.rec.log(entities.COVERAGE, rr.Scalars(msg.coverage))
         true_strips = [[msg.positions[i], msg.positions[j]] for i, j in msg.true_edges]
-        self.rec.log(entities.EDGES_TRUE, rr.LineStrips2D(true_strips, colors=[TRUE_EDGE_RGB], radii=[0.03]))
+        self.rec.log(entities.EDGES_TRUE, rr.LineStrips2D(true_strips, colors=TRUE_EDGE, radii=[0.03]))
         slot = self._ticks.setdefault(msg.tick, _Tick())
         slot.truth, slot.wall_s = msg, wall_s
         for old in sorted(k for k in self._ticks if k <= msg.tick - TICKS_HELD):
@@ -212,13 +222,13 @@ class SwarmLogger:
         self._last_state[st.robot_id] = st.tick
         self.counts.states += 1
         self._at(st.tick, st.t_s, wall_s)
-        rgb = robot_rgb(st.robot_id)
+        rgb = robot_colour(st.robot_id)
         xy = np.array([st.x_m, st.y_m])
         self.rec.log(entities.robot(st.robot_id),
-                     rr.Points2D([xy], radii=[self.robot_radius_m], colors=[rgb], labels=[str(st.robot_id)]))
+                     rr.Points2D([xy], radii=[self.robot_radius_m], colors=rgb, labels=[str(st.robot_id)]))
         heading = 2.0 * self.robot_radius_m * np.array([math.cos(st.yaw_rad), math.sin(st.yaw_rad)])
         self.rec.log(entities.robot_part(st.robot_id, "heading"), rr.Arrows2D(origins=[xy], vectors=[heading],
-                                                                                colors=[rgb]))
+                                                                                colors=rgb))
         try:
             body = st.visible_region().boundary_polygon(self.region_spacing_m)
         except (DecodeError, ValueError):
@@ -227,11 +237,11 @@ class SwarmLogger:
         c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
         world = body @ np.array([[c, s], [-s, c]]) + xy
         self.rec.log(entities.robot_part(st.robot_id, "region"),
-                     rr.LineStrips2D([np.vstack((world, world[:1]))], colors=[rgb], radii=[0.03]))
+                     rr.LineStrips2D([np.vstack((world, world[:1]))], colors=rgb, radii=[0.03]))
         trail = st.trail_points()
         if trail.shape[0] >= 2 and st.tick % TRAIL_EVERY == 0:
             self.rec.log(entities.robot_part(st.robot_id, "trail"),
-                         rr.LineStrips2D([trail], colors=[rgb], radii=[0.02]))
+                         rr.LineStrips2D([trail], colors=rgb, radii=[0.02]))
 
     def on_telemetry(self, tel: Telemetry, wall_s: float) -> None:
         """One robot's telemetry; held until its tick is complete."""
@@ -252,6 +262,11 @@ class SwarmLogger:
 
     # ---- one complete tick ----------------------------------------------------------------
     def _log_robot_series(self, tel: Telemetry, wall_s: float) -> None:
+        i = tel.robot_id
+        if i not in self._styled:  # each robot's series in its map colour, named
+            self._styled.add(i)
+            for path in (entities.lambda2_est(i), entities.uc_norm(i), entities.un_norm(i)):
+                self.rec.log(path, rr.SeriesLines(colors=robot_colour(i), names=[f"robot {i}"]), static=True)
         self._at(tel.tick, tel.t_s, wall_s)
         self.rec.log(entities.lambda2_est(tel.robot_id), rr.Scalars(tel.lambda2_est))
         self.rec.log(entities.uc_norm(tel.robot_id), rr.Scalars(tel.uc_norm))
@@ -287,8 +302,8 @@ class SwarmLogger:
             labels=[f"{i}-{j} A={weights[(i, j)]:.2f}" for i, j in pairs]))
         false = [e for e in pairs if e not in true_edges]
         self.rec.log(entities.EDGES_FALSE, rr.LineStrips2D([[pos[i], pos[j]] for i, j in false],
-                                                           colors=[FALSE_EDGE_RGB], radii=[0.12]))
+                                                           colors=FALSE_EDGE, radii=[0.12]))
         lost = sorted(e for e in (self._prev_true or set()) - true_edges if e[0] in pos and e[1] in pos)
         self.rec.log(entities.EDGES_LOST, rr.LineStrips2D([[pos[i], pos[j]] for i, j in lost],
-                                                          colors=[LOST_EDGE_RGB], radii=[0.15]))
+                                                          colors=LOST_EDGE, radii=[0.15]))
         self._prev_true = true_edges

@@ -22,6 +22,8 @@ def test_plain_lines_every_period_when_not_a_terminal():
     lines = out.getvalue().splitlines()
     assert len(lines) == 4  # at 0, 5 and 10 s, and the closing one
     assert "\r" not in out.getvalue()
+    # 2 s of sim time per wall second since the first snapshot: 90 s left take 45 s.
+    assert lines[0] == "run  t=0.0/100s  coverage 50.0%  lambda2 0.250  goals 1/4  wall 0s"
     assert lines[1] == "run  t=10.0/100s  coverage 50.0%  lambda2 0.250  goals 1/4  wall 5s  eta <= 45s"
 
 
@@ -37,8 +39,9 @@ def test_terminal_line_is_rewritten_in_place():
 
 
 def test_eta_and_snapshot_from_a_metrics_record():
-    assert eta_s(Snapshot(t_s=10.0, duration_s=60.0), wall_elapsed_s=5.0) == 25.0
-    assert eta_s(Snapshot(t_s=0.0, duration_s=60.0), 5.0) is None
+    assert eta_s(Snapshot(t_s=10.0, duration_s=60.0), rate=2.0) == 25.0
+    assert eta_s(Snapshot(t_s=0.0, duration_s=60.0), None) is None
+    assert eta_s(Snapshot(t_s=0.0, duration_s=None), 1.0) is None
     snap = snapshot_from_record({"t": 2.5, "coverage": 0.1, "true_lambda2": 1.0, "true_connected": True,
                                  "goals_reached": 2}, 10.0, 5)
     assert snap == Snapshot(2.5, 10.0, 0.1, 1.0, True, 2, 5)
