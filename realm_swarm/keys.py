@@ -1,4 +1,7 @@
-"""Every Zenoh key expression the project uses, built and parsed in one place."""
+"""Every Zenoh key expression the project uses, built and parsed in one place.
+
+rerun entity paths are built by the sibling module ``realm_swarm.entities``.
+"""
 
 from __future__ import annotations
 

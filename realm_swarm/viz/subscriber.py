@@ -28,6 +28,8 @@ from realm_swarm.wire import DecodeError
 
 log = logging.getLogger("realm.viz")
 
+APP_ID = "realm-swarm"
+"""rerun application id: every swarm's recording shares the default blueprint."""
 READY = "viz: subscribed"
 """Logged once the subscriptions are declared (``realm launch`` waits for it)."""
 
@@ -44,7 +46,7 @@ def open_recording(sink: Sink, swarm: str) -> rr.RecordingStream:
     """A recording stream for ``swarm`` attached to ``sink``, with the default blueprint."""
     # A file gains nothing from small low-latency chunks (each costs ~1 KB of Arrow header).
     batching = rr.ChunkBatcherConfig(flush_tick=1.0, flush_num_bytes=8 << 20) if sink.kind == "save" else None
-    rec = rr.RecordingStream(f"realm-swarm/{swarm}", batcher_config=batching)
+    rec = rr.RecordingStream(APP_ID, batcher_config=batching)
     blueprint = default_blueprint()
     if sink.kind == "save":
         Path(sink.target).parent.mkdir(parents=True, exist_ok=True)
@@ -53,6 +55,7 @@ def open_recording(sink: Sink, swarm: str) -> rr.RecordingStream:
         rec.spawn(default_blueprint=blueprint)
     else:
         rec.connect_grpc(sink.target or None, default_blueprint=blueprint)
+    rec.send_recording_name(f"swarm {swarm}")
     return rec
 
 

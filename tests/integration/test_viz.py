@@ -14,6 +14,7 @@ import uuid
 
 import numpy as np
 import pytest
+import rerun as rr
 from PIL import Image
 
 from realm_swarm.plots.render import SIZES
@@ -44,6 +45,9 @@ def test_a_short_launch_records_robots_regions_edges_and_lambda2_and_writes_the_
     metrics = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     ticks = [m["tick"] for m in metrics]
 
+    reader = rr.chunk.RrdReader(out / "recording.rrd")
+    assert [e.application_id for e in reader.recordings()] == ["realm-swarm"]
+    assert len(reader.blueprints()) == 1  # the default layout travels with the recording
     rows, static = read_rrd(out / "recording.rrd")
     assert {"/world", "/world/map"} <= static
     # Every tick the sim ran is in the recording, once: the recorder subscribed before tick 0.

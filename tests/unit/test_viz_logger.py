@@ -117,3 +117,32 @@ def test_malformed_samples_are_counted_not_fatal(tmp_path):
     finally:
         bus.close()
         rec.disconnect()
+
+
+def test_exploration_hooks_write_their_entities(tmp_path):
+    def steps(lg: SwarmLogger) -> None:
+        grid = np.full((4, 6), np.nan)
+        grid[0, :] = 1.0
+        grid[1:, :] = 0.0
+        lg.log_occupancy(2, 7, 0.7, 1.0, grid, 0.5, (-1.0, -1.0))
+        lg.log_frontiers(2, 7, 0.7, 1.0, np.array([[1.0, 1.0], [2.0, 1.5]]))
+        lg.log_target(2, 7, 0.7, 1.0, (3.0, 4.0))
+        lg.log_path(2, 7, 0.7, 1.0, np.array([[0.0, 0.0], [1.0, 1.0], [3.0, 4.0]]))
+        lg.log_target(2, 8, 0.8, 1.1, None)
+
+    rows, _ = record(tmp_path, steps)
+    assert rows["/world/robots/2/frontiers"]["Points2D:positions"][0] == [[1.0, 1.0], [2.0, 1.5]]
+    assert rows["/world/robots/2/path"]["tick"] == [7]
+    assert rows["/world/robots/2/target"]["tick"] == [7, 8]  # set, then cleared
+    assert rows["/world/robots/2/occupancy"]["tick"] == [7]
+
+
+def test_entity_paths_are_checked():
+    import pytest
+
+    from realm_swarm import entities
+
+    assert entities.robot_part(3, "region") == "world/robots/3/region"
+    assert entities.lambda2_est(1) == "plots/lambda2/est/1"
+    with pytest.raises(ValueError, match="part"):
+        entities.robot_part(0, "map")
