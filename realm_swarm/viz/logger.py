@@ -4,7 +4,8 @@
 hands it decoded ``TruthMsg``, ``State`` and ``Telemetry`` with the wall time of receipt.
 Truth and states are logged as they come; each tick's edges and agent-side series are
 logged once the tick is complete: when a truth two ticks later has arrived (telemetry of a
-tick may trail its truth in real time) or at ``flush``.
+tick may trail its truth in real time), telemetry five ticks later (no sim: real robots;
+the edges then join the robots' own poses), or at ``flush``.
 
 Timelines: ``sim_time`` (duration [s]), ``tick`` (sequence) and ``wall_time`` (timestamp
 of receipt). All positions are metres in the world frame.
@@ -46,7 +47,9 @@ _ROBOT_COLOURS = [packed(int(c[0]), int(c[1]), int(c[2])) for c in PALETTE]
 TRAIL_EVERY = 10
 """Log a robot's trail (up to 256 points) every this many ticks, not every tick."""
 TICKS_HELD = 2
-"""A tick's agent side is logged when a truth this many ticks later has arrived."""
+"""A tick's agent side is logged when a truth this many ticks later has arrived..."""
+TELEMETRY_HELD = 5
+"""...or telemetry this many ticks later (robots report a tick at slightly different times)."""
 
 
 def robot_colour(robot_id: int) -> np.ndarray:
@@ -122,6 +125,9 @@ class SwarmLogger:
         self._last_truth = -1
         self._last_state: dict[int, int] = {}
         self._styled: set[int] = set()
+        self._poses: dict[int, tuple[float, float]] = {}
+        """Latest state position [m; world] per robot (edges when no truth is heard)."""
+        self._newest_tel = -1
         # +y up on screen: rerun's 2D views draw +y downwards.
         rec.log(entities.WORLD, rr.Transform3D(mat3x3=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]), static=True)
         rec.log(entities.LAMBDA2_TRUE, rr.SeriesLines(colors=[[0, 0, 0]], names=["true lambda2"], widths=[2.0]),
@@ -209,6 +215,8 @@ class SwarmLogger:
         self.rec.log(entities.COVERAGE, rr.Scalars(msg.coverage))
         true_strips = [[msg.positions[i], msg.positions[j]] for i, j in msg.true_edges]
         self.rec.log(entities.EDGES_TRUE, rr.LineStrips2D(true_strips, colors=TRUE_EDGE, radii=[0.03]))
+        if msg.tick <= self._last_flushed:
+            return  # its tick's edges went out without it (telemetry ran ahead)
         slot = self._ticks.setdefault(msg.tick, _Tick())
         slot.truth, slot.wall_s = msg, wall_s
         for old in sorted(k for k in self._ticks if k <= msg.tick - TICKS_HELD):
@@ -220,6 +228,7 @@ class SwarmLogger:
             self.counts.repeats += 1
             return
         self._last_state[st.robot_id] = st.tick
+        self._poses[st.robot_id] = (st.x_m, st.y_m)
         self.counts.states += 1
         self._at(st.tick, st.t_s, wall_s)
         rgb = robot_colour(st.robot_id)
@@ -254,6 +263,11 @@ class SwarmLogger:
             self._log_robot_series(tel, wall_s)  # its tick's edges are out already
             return
         self._ticks.setdefault(tel.tick, _Tick(wall_s=wall_s)).tels[tel.robot_id] = tel
+        if tel.tick > self._newest_tel:
+            self._newest_tel = tel.tick
+            # No truth (real robots, or a sim not heard): telemetry alone moves the ticks on.
+            for old in sorted(k for k in self._ticks if k <= tel.tick - TELEMETRY_HELD):
+                self._flush_tick(old)
 
     def flush(self) -> None:
         """Log every held tick (call at the end)."""
@@ -289,10 +303,9 @@ class SwarmLogger:
                 self.rec.log(entities.LAMBDA2_WEIGHTED, rr.Scalars(lam))
             leaders = sorted(i for i, t in slot.tels.items() if t.role == "leader")
             self.rec.log(entities.LEADER, rr.Scalars(leaders[0] if leaders else -1))
-        if truth is None:
-            return
-        pos = truth.positions
-        true_edges = {(min(i, j), max(i, j)) for i, j in truth.true_edges}
+        # Without a sim (real robots) the edges join the robots' own state poses, and there is no
+        # truth to judge them by.
+        pos = truth.positions if truth is not None else dict(self._poses)
         weights = {e: w for e, w in symmetric_weights(slot.tels).items() if e[0] in pos and e[1] in pos}
         pairs = sorted(weights)
         strips = [[pos[i], pos[j]] for i, j in pairs]
@@ -300,6 +313,9 @@ class SwarmLogger:
         self.rec.log(entities.EDGES_WEIGHTED, rr.LineStrips2D(
             strips, colors=weight_rgb(w) if pairs else None, radii=list(0.03 + 0.07 * np.clip(w, 0.0, 1.0)),
             labels=[f"{i}-{j} A={weights[(i, j)]:.2f}" for i, j in pairs]))
+        if truth is None:
+            return
+        true_edges = {(min(i, j), max(i, j)) for i, j in truth.true_edges}
         false = [e for e in pairs if e not in true_edges]
         self.rec.log(entities.EDGES_FALSE, rr.LineStrips2D([[pos[i], pos[j]] for i, j in false],
                                                            colors=FALSE_EDGE, radii=[0.12]))

@@ -146,3 +146,21 @@ def test_entity_paths_are_checked():
     assert entities.lambda2_est(1) == "plots/lambda2/est/1"
     with pytest.raises(ValueError, match="part"):
         entities.robot_part(0, "map")
+
+
+def test_without_a_sim_ticks_move_on_with_telemetry_and_edges_join_the_state_poses(tmp_path):
+    n_ticks = 12
+
+    def steps(lg: SwarmLogger) -> None:
+        for k in range(n_ticks):
+            for i in range(2):
+                lg.on_state(state(i, k), 10.0 + k)
+                lg.on_telemetry(tel(i, k, {1 - i: 0.5}), 10.0 + k)
+        # Before the final flush the ticks up to n - 1 - TELEMETRY_HELD are out already.
+        assert lg.counts.ticks_flushed == n_ticks - 5
+
+    rows, _ = record(tmp_path, steps)
+    weighted = rows["/world/edges/weighted"]
+    assert weighted["tick"] == list(range(n_ticks))
+    assert np.allclose(weighted["LineStrips2D:strips"][0], [[POS[0], POS[1]]])
+    assert "/world/edges/false" not in rows  # nothing to judge edges by without truth
