@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -21,6 +22,9 @@ log = logging.getLogger("realm.launch")
 
 GRACE_S = 5.0
 """Wall time a process gets to stop after SIGINT before SIGKILL."""
+RECORDER_NICENESS = 10
+RECORDER_GRACE_S = 60.0
+"""The recorder works off its queue after SIGINT (up to 30 s) before it closes the file."""
 RECORDER_READY_S = 30.0
 """Wall time the recorder gets to subscribe before the run starts without it."""
 
@@ -41,16 +45,22 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _stop(proc: subprocess.Popen[bytes], name: str) -> None:
+def _stop(proc: subprocess.Popen[bytes], name: str, grace_s: float = GRACE_S) -> None:
     if proc.poll() is not None:
         return
     proc.send_signal(signal.SIGINT)
     try:
-        proc.wait(timeout=GRACE_S)
+        proc.wait(timeout=grace_s)
     except subprocess.TimeoutExpired:
-        log.warning("%s ignored SIGINT for %.0fs; killing it", name, GRACE_S)
+        log.warning("%s ignored SIGINT for %.0fs; killing it", name, grace_s)
         proc.kill()
         proc.wait(timeout=GRACE_S)
+
+
+def _children_cpu_s() -> float:
+    """User + system CPU [s] of this process's reaped children so far."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def _wait_ready(proc: subprocess.Popen[bytes], log_path: Path, marker: str, stop: threading.Event) -> bool:
@@ -101,10 +111,11 @@ def main(
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     files: list[IO[bytes]] = []
 
-    def spawn(name: str, args: list[str]) -> subprocess.Popen[bytes]:
+    def spawn(name: str, args: list[str], niceness: int = 0) -> subprocess.Popen[bytes]:
         f = (logs / f"{name}.out").open("wb")
         files.append(f)
-        return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=env)
+        renice = (lambda: os.nice(niceness)) if niceness else None
+        return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=env, preexec_fn=renice)
 
     recorder: subprocess.Popen[bytes] | None = None
     if record:
@@ -112,7 +123,9 @@ def main(
 
         rec_port = free_loopback_port()
         rec_net = [*net, "--listen", f"tcp/127.0.0.1:{rec_port}"] if net else []
-        recorder = spawn("recorder", [*base, "viz", *cfg_arg, *sets, "--save", str(out / "recording.rrd"), *rec_net])
+        # Niced: on a busy machine the robots get the CPU first; the recorder catches up from its queue.
+        recorder = spawn("recorder", [*base, "viz", *cfg_arg, *sets, "--save", str(out / "recording.rrd"), *rec_net],
+                         niceness=RECORDER_NICENESS)
         if _wait_ready(recorder, logs / "recorder.out", READY, stop):
             sim_net = [*sim_net, "--connect", f"tcp/127.0.0.1:{rec_port}"] if net else sim_net
         else:
@@ -153,8 +166,11 @@ def main(
         for i, proc in agents.items():
             _stop(proc, f"robot {i}")
         if recorder is not None:
-            rec_cpu = cpu_seconds(recorder.pid)
-            _stop(recorder, "recorder")
+            # Everything else is reaped by now: the children's CPU grows by the recorder's alone,
+            # including the queue it still works off after SIGINT.
+            before = _children_cpu_s()
+            _stop(recorder, "recorder", RECORDER_GRACE_S)
+            rec_cpu = _children_cpu_s() - before
         if progress is not None:
             if (rec := tail.last()) is not None:
                 progress.update(snapshot_from_record(rec, duration, goals_total))
@@ -170,7 +186,7 @@ def main(
     summary["wall_time_s"] = round(elapsed, 3)
     known = [c for c in cpu.values() if c is not None]
     summary["robot_cpu_fraction_mean"] = round(sum(known) / len(known) / elapsed, 4) if known and elapsed else None
-    # The recorder's CPU includes its start-up (imports, drawing the world) before the run.
+    # The recorder's CPU [s] (its start-up and its catch-up after SIGINT included) per wall second of the run.
     summary["recorder_cpu_fraction"] = round(rec_cpu / elapsed, 4) if rec_cpu is not None and elapsed else None
     summary["recording"] = "recording.rrd" if recorder is not None and (out / "recording.rrd").exists() else None
     summary_path.write_text(json.dumps(summary, indent=2) + "\n")

@@ -99,10 +99,17 @@ class VizSubscriber:
         except (ValueError, DecodeError) as exc:
             self._reject(f"{item.key}: {exc}")
 
-    def run(self, stop: threading.Event, deadline_s: float | None = None) -> None:
-        """Handle samples until ``stop`` is set or the monotonic ``deadline_s`` passes."""
+    def run(self, stop: threading.Event, deadline_s: float | None = None, catch_up_s: float = 30.0) -> None:
+        """Handle samples until ``stop`` is set or the monotonic ``deadline_s`` passes.
+
+        Then what is already queued is still handled (for up to ``catch_up_s``): a recorder
+        that fell behind a busy run loses nothing when it is stopped at the end.
+        """
         while not stop.is_set() and (deadline_s is None or time.monotonic() < deadline_s):
             self.bus.drain(self.handle, 0.1)
+        end = time.monotonic() + catch_up_s
+        while not self.bus.inbox.empty() and time.monotonic() < end:
+            self.bus.drain(self.handle, 0.0, budget_s=0.5)
 
 
 def main(cfg: Config, sink: Sink, stop: threading.Event, base: Path | None = None,
