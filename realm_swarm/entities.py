@@ -26,6 +26,8 @@ LAMBDA2_TRUE = "plots/lambda2/true"
 LAMBDA2_WEIGHTED = "plots/lambda2/weighted"
 LEADER = "plots/leader"
 COVERAGE = "plots/coverage"
+EVENTS = "events"
+"""Text log: robots coming alive and going (liveliness)."""
 
 
 def robot(robot_id: int) -> str:

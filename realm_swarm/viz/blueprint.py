@@ -8,7 +8,11 @@ from realm_swarm import entities
 
 
 def default_blueprint() -> rrb.Blueprint:
-    """Map view (world, robots, regions, edges) beside lambda2 (true, weighted, estimates) and |u_c|, |u_n|."""
+    """The map view beside the series and the liveliness events.
+
+    Map: world, robots, regions, edges. Series: lambda2 (true, weighted, estimates),
+    |u_c|, |u_n|, leader and coverage.
+    """
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(name="map", origin="/", contents=[f"{entities.WORLD}/**"]),
@@ -17,7 +21,8 @@ def default_blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(name="|u_c| [m/s]", origin=f"{entities.PLOTS}/uc"),
                 rrb.TimeSeriesView(name="|u_n| [m/s]", origin=f"{entities.PLOTS}/un"),
                 rrb.TimeSeriesView(name="leader, coverage", contents=[entities.LEADER, entities.COVERAGE]),
-                row_shares=[3, 2, 2, 1],
+                rrb.TextLogView(name="events", origin=entities.EVENTS),
+                row_shares=[3, 2, 2, 1, 1],
             ),
             column_shares=[3, 2],
         ),

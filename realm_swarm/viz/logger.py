@@ -123,6 +123,7 @@ class SwarmLogger:
         self._prev_true: set[tuple[int, int]] | None = None
         self._last_flushed = -1
         self._last_truth = -1
+        self._last_t_s = 0.0
         self._last_state: dict[int, int] = {}
         self._styled: set[int] = set()
         self._poses: dict[int, tuple[float, float]] = {}
@@ -205,7 +206,7 @@ class SwarmLogger:
         if msg.tick <= self._last_truth:
             self.counts.repeats += 1
             return
-        self._last_truth = msg.tick
+        self._last_truth, self._last_t_s = msg.tick, msg.t_s
         self.counts.truths += 1
         self._at(msg.tick, msg.t_s, wall_s)
         ids = sorted(msg.positions)
@@ -268,6 +269,15 @@ class SwarmLogger:
             # No truth (real robots, or a sim not heard): telemetry alone moves the ticks on.
             for old in sorted(k for k in self._ticks if k <= tel.tick - TELEMETRY_HELD):
                 self._flush_tick(old)
+
+    def on_liveliness(self, robot_id: int, alive: bool, wall_s: float) -> None:
+        """A robot's liveliness token appeared or went: a text event; a robot gone is cleared from the map."""
+        self._at(max(self._last_truth, 0), self._last_t_s, wall_s)
+        self.rec.log(entities.EVENTS, rr.TextLog(f"robot {robot_id} {'alive' if alive else 'gone'}",
+                                                 level="INFO" if alive else "WARN"))
+        if not alive:
+            self.rec.log(entities.robot(robot_id), rr.Clear(recursive=True))
+            self._poses.pop(robot_id, None)
 
     def flush(self) -> None:
         """Log every held tick (call at the end)."""

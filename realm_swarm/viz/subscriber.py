@@ -1,8 +1,9 @@
 """``realm viz``: subscribe to a running swarm over Zenoh and stream it to rerun.
 
-The Zenoh callbacks only queue samples (``Bus``); this loop decodes them and hands them to
-``SwarmLogger``. A malformed message is counted and logged, never fatal. The recording
-goes to an ``.rrd`` file, a spawned viewer, or a viewer already running at a URL.
+The Zenoh callbacks only queue samples (``Bus``); this loop decodes them (truth, states,
+telemetry and the robots' liveliness tokens) and hands them to ``SwarmLogger``. A
+malformed message is counted and logged, never fatal. The recording goes to an ``.rrd``
+file, a spawned viewer, or a viewer already running at a URL.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,6 +73,8 @@ class VizSubscriber:
         bus.subscribe(keys.sim(swarm, "truth"))
         bus.subscribe(keys.robots_all(swarm, "state"))
         bus.subscribe(keys.robots_all(swarm, "telemetry"))
+        bus.subscribe_liveliness(keys.alive_all(swarm))
+        self._tokens: Counter[int] = Counter()
 
     def _reject(self, why: str) -> None:
         self.invalid_messages += 1
@@ -82,6 +86,9 @@ class VizSubscriber:
         """Decode one sample and log it."""
         now = self.wall()
         try:
+            if keys.is_alive(item.key):
+                self._token(keys.parse_alive(item.key), item.deleted, now)
+                return
             if item.key == keys.sim(self.swarm, "truth"):
                 self.logger.on_truth(TruthMsg.from_bytes(item.payload), now)
                 return
@@ -97,7 +104,15 @@ class VizSubscriber:
                     raise DecodeError(f"telemetry of robot {tel.robot_id} on robot {key.robot_id}'s key")
                 self.logger.on_telemetry(tel, now)
         except (ValueError, DecodeError) as exc:
-            self._reject(f"{item.key}: {exc}")
+            if not item.deleted:  # a malformed token's removal is not news
+                self._reject(f"{item.key}: {exc}")
+
+    def _token(self, rid: int, deleted: bool, now: float) -> None:
+        # A robot may hold more than one token (a restarted process overlapping the old one).
+        was = self._tokens[rid] > 0
+        self._tokens[rid] = max(self._tokens[rid] + (-1 if deleted else 1), 0)
+        if (self._tokens[rid] > 0) != was:
+            self.logger.on_liveliness(rid, not was, now)
 
     def run(self, stop: threading.Event, deadline_s: float | None = None, catch_up_s: float = 30.0) -> None:
         """Handle samples until ``stop`` is set or the monotonic ``deadline_s`` passes.

@@ -55,11 +55,16 @@ def test_a_short_launch_records_robots_regions_edges_and_lambda2_and_writes_the_
     true_l2 = [v[0] for v in rows["/plots/lambda2/true"]["Scalars:scalars"]]
     assert np.allclose(true_l2, [m["true_lambda2"] for m in metrics])
     assert max(true_l2) > 0.1
+    # The robots came alive before the first tick and went when launch stopped them, before the recorder.
+    events = [text[0] for text in rows["/events"]["TextLog:text"]]
+    assert sorted(events[:3]) == [f"robot {i} alive" for i in range(3)]
+    assert sorted(events[3:]) == [f"robot {i} gone" for i in range(3)]
     for i in range(3):
         robot = rows[f"/world/robots/{i}"]
-        assert robot["tick"] == ticks
-        assert all(lab == [str(i)] for lab in robot["Points2D:labels"])
-        xy = np.array([p[0] for p in robot["Points2D:positions"]])
+        posed = [k for k, p in enumerate(robot["Points2D:positions"]) if p is not None]  # the rest: the Clear
+        assert [robot["tick"][k] for k in posed] == ticks and len(robot["tick"]) == len(ticks) + 1
+        assert all(robot["Points2D:labels"][k] == [str(i)] for k in posed)
+        xy = np.array([robot["Points2D:positions"][k][0] for k in posed])
         want = np.array([m["positions"][str(i)] for m in metrics])
         assert np.abs(xy - want).max() < 0.05  # the robot's state pose is the sim's pose of the tick
         region = rows[f"/world/robots/{i}/region"]
@@ -135,9 +140,9 @@ def test_realm_viz_save_attached_to_a_running_swarm_writes_a_readable_recording(
     assert truths >= 10 and invalid == 0  # 10 Hz for 4 s
     rows, _ = read_rrd(rrd)
     assert len(rows["/plots/lambda2/true"]["tick"]) == truths
-    assert sum(len(rows[f"/world/robots/{i}"]["tick"]) for i in range(3)) == states
+    assert sum(sum(p is not None for p in rows[f"/world/robots/{i}"]["Points2D:positions"]) for i in range(3)) == states
     for i, start in enumerate(([3.0, 5.0], [5.0, 5.0], [7.0, 5.0])):
-        xy = np.array([p[0] for p in rows[f"/world/robots/{i}"]["Points2D:positions"]])
+        xy = np.array([p[0] for p in rows[f"/world/robots/{i}"]["Points2D:positions"] if p is not None])
         assert xy.shape[0] >= 3 and np.abs(xy - start).max() < 1.0
         assert len(rows[f"/world/robots/{i}/region"]["tick"]) == xy.shape[0]
     ticks = rows["/plots/lambda2/true"]["tick"]

@@ -164,3 +164,26 @@ def test_without_a_sim_ticks_move_on_with_telemetry_and_edges_join_the_state_pos
     assert weighted["tick"] == list(range(n_ticks))
     assert np.allclose(weighted["LineStrips2D:strips"][0], [[POS[0], POS[1]]])
     assert "/world/edges/false" not in rows  # nothing to judge edges by without truth
+
+
+def test_a_robot_whose_token_goes_is_cleared_from_the_map_and_logged(tmp_path):
+    rec = rr.RecordingStream("test-viz-gone")
+    rec.save(tmp_path / "gone.rrd")
+    bus = Bus(zenoh_config(ZenohConfig(multicast_scouting=False)))
+    try:
+        sub = VizSubscriber("s", bus, SwarmLogger(rec), wall=lambda: 3.0)
+        sub.handle(Inbound("realm/s/alive/1", b""))
+        sub.handle(Inbound("realm/s/sim/truth", truth(4, ()).to_bytes()))
+        sub.handle(Inbound("realm/s/robot/1/state", state(1, 4).to_bytes()))
+        sub.handle(Inbound("realm/s/alive/1", b"", deleted=True))
+        sub.handle(Inbound("realm/s/alive/x", b""))  # malformed: counted
+        sub.handle(Inbound("realm/s/alive/x", b"", deleted=True))  # its removal: not counted again
+        assert sub.invalid_messages == 1
+    finally:
+        bus.close()
+        rec.flush()
+        rec.disconnect()
+    rows, _ = read_rrd(tmp_path / "gone.rrd")
+    assert rows["/events"]["TextLog:text"] == [["robot 1 alive"], ["robot 1 gone"]]
+    assert rows["/events"]["tick"] == [0, 4]
+    assert any(k.startswith("Clear") for k in rows["/world/robots/1"])
