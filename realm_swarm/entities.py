@@ -1,8 +1,8 @@
 """Every rerun entity path the project logs, built in one place (the sibling of ``keys``).
 
 Layout: ``world/...`` is the 2D map view [m; world frame]; ``plots/...`` are time series;
-``robots/<id>/...`` under ``world`` holds one robot's pose, region and (once exploration
-lands) its own map, frontiers, targets and planned path.
+``robots/<id>/...`` under ``world`` holds one robot's pose, region, target and (hooks for
+data the robots do not send yet) its own map, frontiers and planned path.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ WORLD = "world"
 WORLD_MAP = "world/map"
 """Static obstacles: line strips (polygon worlds) or an image (grid worlds)."""
 TRUTH_POSITIONS = "world/truth/positions"
+TEAM_MAP = "world/team_map"
+"""The team's fused occupancy map as the robots share it (image: free, occupied, unknown)."""
 EDGES_WEIGHTED = "world/edges/weighted"
 """The agents' edges, coloured by A_ij (symmetrised from both ends' telemetry rows)."""
 EDGES_TRUE = "world/edges/true"

@@ -5,7 +5,9 @@ hands it decoded ``TruthMsg``, ``State`` and ``Telemetry`` with the wall time of
 Truth and states are logged as they come; each tick's edges and agent-side series are
 logged once the tick is complete: when a truth two ticks later has arrived (telemetry of a
 tick may trail its truth in real time), telemetry five ticks later (no sim: real robots;
-the edges then join the robots' own poses), or at ``flush``.
+the edges then join the robots' own poses), or at ``flush``. Each robot's target is its
+own record in its state's team table (logged when it changes); the robots' map deltas
+feed a ``TeamMap`` whose fused map is logged every ``MAP_EVERY_S`` of sim time.
 
 Timelines: ``sim_time`` (duration [s]), ``tick`` (sequence) and ``wall_time`` (timestamp
 of receipt). All positions are metres in the world frame.
@@ -22,8 +24,11 @@ import rerun as rr
 from realm_swarm import entities
 from realm_swarm.arraytypes import FloatArray
 from realm_swarm.connectivity import fiedler
+from realm_swarm.mapping import GridSpec
 from realm_swarm.messages import TruthMsg
-from realm_swarm.robot_messages import State, Telemetry
+from realm_swarm.robot_messages import MapDelta, State, Telemetry
+from realm_swarm.team import HAS_TARGET
+from realm_swarm.viz.team_map import MAP_EVERY_S, TeamMap
 from realm_swarm.wire import DecodeError
 
 PALETTE = np.array(
@@ -109,6 +114,11 @@ class LoggerCounts:
     bad_regions: int = 0
     repeats: int = 0
     """Messages for a tick already logged (a lockstep sim resends a tick's truth), skipped."""
+    map_deltas: int = 0
+    """Map deltas fused into the team map."""
+    maps_logged: int = 0
+    bad_team_tables: int = 0
+    """States whose team table did not decode (no target logged from them)."""
 
 
 class SwarmLogger:
@@ -129,6 +139,12 @@ class SwarmLogger:
         self._poses: dict[int, tuple[float, float]] = {}
         """Latest state position [m; world] per robot (edges when no truth is heard)."""
         self._newest_tel = -1
+        self._now = (-1, 0.0, 0.0)
+        """Newest (tick, sim time [s], wall time [s]) of a truth or state: the team map's time."""
+        self._targets: dict[int, tuple[float, float]] = {}
+        """Target [m; world] last logged per robot (absent: none)."""
+        self.team_map: TeamMap | None = None
+        self._map_logged_s = -math.inf
         # +y up on screen: rerun's 2D views draw +y downwards.
         rec.log(entities.WORLD, rr.Transform3D(mat3x3=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]), static=True)
         rec.log(entities.LAMBDA2_TRUE, rr.SeriesLines(colors=[[0, 0, 0]], names=["true lambda2"], widths=[2.0]),
@@ -164,7 +180,26 @@ class SwarmLogger:
             static=True,
         )
 
-    # ---- exploration hooks (data comes with the exploration issue) -----------------------
+    def track_team_map(self, spec: GridSpec) -> None:
+        """Fuse the robots' map deltas on ``spec`` (the robots' grid) and log the result."""
+        self.team_map = TeamMap(spec)
+
+    # ---- exploration ------------------------------------------------------------------------
+    def log_team_map(self, tick: int, t_s: float, wall_s: float) -> None:
+        """The fused team map as an image (free, occupied, unknown) placed in metres, row 0 at the bottom."""
+        if self.team_map is None:
+            return
+        self._at(tick, t_s, wall_s)
+        spec = self.team_map.spec
+        self.rec.log(
+            entities.TEAM_MAP,
+            rr.Transform3D(translation=[spec.x0_m, spec.y0_m, 0.0], scale=[spec.cell_m, spec.cell_m, 1.0]),
+            # Above a grid world's static image, translucent so the true walls show through.
+            rr.Image(self.team_map.image(), color_model="L", opacity=0.6, draw_order=-5.0),
+        )
+        self._map_logged_s = t_s
+        self.counts.maps_logged += 1
+
     def log_occupancy(self, robot_id: int, tick: int, t_s: float, wall_s: float, probability: np.ndarray,
                       resolution_m: float, origin_xy: tuple[float, float]) -> None:
         """A robot's occupancy map: ``probability`` (H, W) in [0, 1] (NaN unknown), row 0 at the bottom."""
@@ -207,6 +242,7 @@ class SwarmLogger:
             self.counts.repeats += 1
             return
         self._last_truth, self._last_t_s = msg.tick, msg.t_s
+        self._advance(msg.tick, msg.t_s, wall_s)
         self.counts.truths += 1
         self._at(msg.tick, msg.t_s, wall_s)
         ids = sorted(msg.positions)
@@ -231,6 +267,8 @@ class SwarmLogger:
         self._last_state[st.robot_id] = st.tick
         self._poses[st.robot_id] = (st.x_m, st.y_m)
         self.counts.states += 1
+        self._advance(st.tick, st.t_s, wall_s)
+        self._update_target(st, wall_s)
         self._at(st.tick, st.t_s, wall_s)
         rgb = robot_colour(st.robot_id)
         xy = np.array([st.x_m, st.y_m])
@@ -270,6 +308,20 @@ class SwarmLogger:
             for old in sorted(k for k in self._ticks if k <= tel.tick - TELEMETRY_HELD):
                 self._flush_tick(old)
 
+    def on_map(self, delta: MapDelta, wall_s: float) -> None:
+        """One robot's map delta into the team map (ignored without ``track_team_map``).
+
+        The map is logged at the newest tick heard (a delta carries no sim time), at most
+        once per ``MAP_EVERY_S``. Raises ValueError on a chunk that does not fit the grid.
+        """
+        if self.team_map is None:
+            return
+        self.counts.map_deltas += 1
+        self.team_map.merge(delta)
+        tick, t_s, _ = self._now
+        if self.team_map.changed and t_s - self._map_logged_s >= MAP_EVERY_S:
+            self.log_team_map(max(tick, 0), t_s, wall_s)
+
     def on_liveliness(self, robot_id: int, alive: bool, wall_s: float) -> None:
         """A robot's liveliness token appeared or went: a text event; a robot gone is cleared from the map."""
         self._at(max(self._last_truth, 0), self._last_t_s, wall_s)
@@ -278,11 +330,40 @@ class SwarmLogger:
         if not alive:
             self.rec.log(entities.robot(robot_id), rr.Clear(recursive=True))
             self._poses.pop(robot_id, None)
+            self._targets.pop(robot_id, None)
 
     def flush(self) -> None:
-        """Log every held tick (call at the end)."""
+        """Log every held tick and the team map's news (call at the end)."""
         for tick in sorted(self._ticks):
             self._flush_tick(tick)
+        if self.team_map is not None and self.team_map.changed:
+            tick, t_s, wall_s = self._now
+            self.log_team_map(max(tick, 0), t_s, wall_s)
+
+    # ---- bookkeeping ----------------------------------------------------------------------
+    def _advance(self, tick: int, t_s: float, wall_s: float) -> None:
+        if tick > self._now[0]:
+            self._now = (tick, t_s, wall_s)
+
+    def _update_target(self, st: State, wall_s: float) -> None:
+        """Log robot ``st.robot_id``'s target when its own team record's target changed (or went)."""
+        try:
+            own = [r for r in st.team_records() if r.robot == st.robot_id]
+        except (DecodeError, ValueError):
+            self.counts.bad_team_tables += 1
+            return
+        rec = own[0] if own else None
+        xy = (float(rec.x_m), float(rec.y_m)) if rec is not None and rec.has(HAS_TARGET) else None
+        if xy is not None and not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
+            xy = None
+        old = self._targets.get(st.robot_id)
+        if xy == old:
+            return
+        if xy is None:
+            del self._targets[st.robot_id]
+        else:
+            self._targets[st.robot_id] = xy
+        self.log_target(st.robot_id, st.tick, st.t_s, wall_s, xy)
 
     # ---- one complete tick ----------------------------------------------------------------
     def _log_robot_series(self, tel: Telemetry, wall_s: float) -> None:

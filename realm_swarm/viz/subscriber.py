@@ -1,7 +1,7 @@
 """``realm viz``: subscribe to a running swarm over Zenoh and stream it to rerun.
 
 The Zenoh callbacks only queue samples (``Bus``); this loop decodes them (truth, states,
-telemetry and the robots' liveliness tokens) and hands them to ``SwarmLogger``. A
+telemetry, map deltas and the robots' liveliness tokens) and hands them to ``SwarmLogger``. A
 malformed message is counted and logged, never fatal. The recording goes to an ``.rrd``
 file, a spawned viewer, or a viewer already running at a URL.
 """
@@ -21,8 +21,9 @@ import rerun as rr
 
 from realm_swarm import keys
 from realm_swarm.config import Config
+from realm_swarm.mapping import GridSpec
 from realm_swarm.messages import TruthMsg
-from realm_swarm.robot_messages import State, Telemetry
+from realm_swarm.robot_messages import MapDelta, State, Telemetry
 from realm_swarm.transport import Bus, Inbound, zenoh_config
 from realm_swarm.viz.blueprint import default_blueprint
 from realm_swarm.viz.logger import SwarmLogger
@@ -62,7 +63,7 @@ def open_recording(sink: Sink, swarm: str) -> rr.RecordingStream:
 
 
 class VizSubscriber:
-    """Decodes truth, states and telemetry of one swarm and feeds a ``SwarmLogger``."""
+    """Decodes truth, states, telemetry and map deltas of one swarm and feeds a ``SwarmLogger``."""
 
     def __init__(self, swarm: str, bus: Bus, logger: SwarmLogger, wall: Callable[[], float] = time.time) -> None:
         self.swarm = swarm
@@ -73,6 +74,7 @@ class VizSubscriber:
         bus.subscribe(keys.sim(swarm, "truth"))
         bus.subscribe(keys.robots_all(swarm, "state"))
         bus.subscribe(keys.robots_all(swarm, "telemetry"))
+        bus.subscribe(keys.robots_all(swarm, "map"))
         bus.subscribe_liveliness(keys.alive_all(swarm))
         self._tokens: Counter[int] = Counter()
 
@@ -103,6 +105,13 @@ class VizSubscriber:
                 if tel.robot_id != key.robot_id:
                     raise DecodeError(f"telemetry of robot {tel.robot_id} on robot {key.robot_id}'s key")
                 self.logger.on_telemetry(tel, now)
+            elif key.topic == "map":
+                if self.logger.team_map is None:
+                    return  # no grid to fuse on (world unknown, or mapping off): not worth decoding
+                delta = MapDelta.from_bytes(item.payload)
+                if delta.robot_id != key.robot_id:
+                    raise DecodeError(f"map of robot {delta.robot_id} on robot {key.robot_id}'s key")
+                self.logger.on_map(delta, now)
         except (ValueError, DecodeError) as exc:
             if not item.deleted:  # a malformed token's removal is not news
                 self._reject(f"{item.key}: {exc}")
@@ -137,7 +146,11 @@ def main(cfg: Config, sink: Sink, stop: threading.Event, base: Path | None = Non
     logger = SwarmLogger(rec, robot_radius_m=cfg.robots.radius_m)
     if draw_world:
         try:
-            log.info("world %s drawn from the config", log_world(logger, cfg, base))
+            world = log_world(logger, cfg, base)
+            log.info("world %s drawn from the config", world.name)
+            if cfg.mapping.enabled:
+                # The robots' grid (agents.node.AgentNode.set_world_box), or their chunks would not line up.
+                logger.track_team_map(GridSpec.covering(world.bounds, cfg.mapping.cell_m))
         except (ValueError, OSError) as exc:
             log.warning("world not drawn: %s", exc)
     bus: Bus | None = None
@@ -158,9 +171,10 @@ def main(cfg: Config, sink: Sink, stop: threading.Event, base: Path | None = Non
     elapsed = time.monotonic() - started
     c = logger.counts
     log.info(
-        "viz done: %d truths, %d states, %d telemetry, %d ticks, %d invalid, %d repeats skipped; "
-        "cpu %.2fs over %.1fs wall (%.1f%%)",
+        "viz done: %d truths, %d states, %d telemetry, %d ticks, %d invalid, %d repeats skipped, "
+        "%d map deltas (%d maps logged); cpu %.2fs over %.1fs wall (%.1f%%)",
         c.truths, c.states, c.telemetry, c.ticks_flushed, sub.invalid_messages if sub else 0, c.repeats,
+        c.map_deltas, c.maps_logged,
         time.process_time() - cpu0, elapsed, 100.0 * (time.process_time() - cpu0) / max(elapsed, 1e-9),
     )
     return 0

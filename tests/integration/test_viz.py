@@ -19,7 +19,7 @@ from PIL import Image
 
 from realm_swarm.plots.render import SIZES
 from tests.integration.procs import ROOT, free_port, loopback_args, running, spawn, wait_for
-from tests.rrd import read_rrd
+from tests.rrd import image_at, read_rrd
 
 
 def test_a_short_launch_records_robots_regions_edges_and_lambda2_and_writes_the_plots(tmp_path):
@@ -92,6 +92,14 @@ def test_a_short_launch_records_robots_regions_edges_and_lambda2_and_writes_the_
     weighted = [v[0] for v in rows["/plots/lambda2/weighted"]["Scalars:scalars"]]
     assert np.allclose(weighted[-1], metrics[-1]["weighted_lambda2"])
     assert all(v[0] == 0 for v in rows["/plots/leader"]["Scalars:scalars"])
+    # Robot 0's target is its goal, from its own team record; the others have none.
+    target = rows["/world/robots/0/target"]
+    assert target["Points2D:positions"][0] == [[6.0, 6.0]] and target["tick"][0] <= 2
+    assert "/world/robots/1/target" not in rows and "/world/robots/2/target" not in rows
+    # The team map fused from the robots' map deltas, every ~2 s of sim time and at the end.
+    team_map = rows["/world/team_map"]
+    assert 2 <= len(team_map["tick"]) <= 3 and team_map["tick"] == sorted(team_map["tick"])
+    _assert_free_around(image_at(team_map, -1), team_map, [(3.0, 5.0), (5.0, 5.0), (7.0, 5.0)])
 
     for name, (w, h) in SIZES.items():
         path = out / "plots" / name
@@ -100,6 +108,50 @@ def test_a_short_launch_records_robots_regions_edges_and_lambda2_and_writes_the_
             assert im.size == (w, h), name
     # The metrics carry what the control plots need.
     assert set(metrics[-1]["uc_norm"]) == {"0", "1", "2"} and metrics[-1]["leader"] == 0
+
+
+def _assert_free_around(image: np.ndarray, columns: dict, points: list[tuple[float, float]]) -> None:
+    """The map image reads free within 0.5 m of each point [m; world] (and is not all free)."""
+    from realm_swarm.viz.team_map import FREE_GREY, UNKNOWN_GREY
+
+    x0, y0, _ = columns["Transform3D:translation"][-1][0]
+    cell = columns["Transform3D:scale"][-1][0][0]
+    for x, y in points:
+        r, c = int((y - y0) / cell), int((x - x0) / cell)
+        near = image[r - 2:r + 3, c - 2:c + 3]
+        assert (near == FREE_GREY).all(), (x, y, near)
+    assert (image == UNKNOWN_GREY).any()
+
+
+def test_an_exploring_launch_records_the_robots_frontier_targets_and_a_growing_team_map(tmp_path):
+    cfg = tmp_path / "explore.toml"
+    cfg.write_text(
+        f'[run]\nswarm = "t{uuid.uuid4().hex[:8]}"\nduration_s = 5.0\n[world]\nbuiltin = "two_room"\n'
+        "[robots]\ncount = 2\nstarts = [[3.0, 5.0], [4.5, 5.0]]\n[explore]\nenabled = true\n"
+    )
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "realm_swarm.cli", "launch", str(cfg), "--lockstep", "--out", str(out),
+         "--no-plots", "--quiet"],
+        cwd=ROOT, capture_output=True, text=True, timeout=180,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    done = re.search(r"(\d+) map deltas \((\d+) maps logged\)", (out / "logs" / "recorder.out").read_text())
+    assert done and int(done.group(1)) > 0, (out / "logs" / "recorder.out").read_text()[-2000:]
+    rows, _ = read_rrd(out / "recording.rrd")
+    team_map = rows["/world/team_map"]
+    assert len(team_map["tick"]) == int(done.group(2)) >= 3  # ~2 s apart over 5 s, and the news at the end
+    first, last = image_at(team_map, 0), image_at(team_map, -1)
+    _assert_free_around(last, team_map, [(3.0, 5.0), (4.5, 5.0)])
+    assert (last != first).sum() > 100  # the robots kept mapping
+    # The robots picked frontier targets on their maps: in the two rooms (20 x 10 m), away from the starts.
+    picked = 0
+    for i, start in enumerate([(3.0, 5.0), (4.5, 5.0)]):
+        path = f"/world/robots/{i}/target"
+        targets = [p[0] for p in rows[path]["Points2D:positions"] if p is not None] if path in rows else []
+        assert all(0 < x < 20 and 0 < y < 10 and math.dist((x, y), start) > 0.5 for x, y in targets), (i, targets)
+        picked += len(targets)
+    assert picked >= 1
 
 
 @pytest.fixture(scope="module")

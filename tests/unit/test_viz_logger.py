@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pytest
 import rerun as rr
 
 from realm_swarm.config import ZenohConfig
-from realm_swarm.messages import TruthMsg
-from realm_swarm.robot_messages import State, Telemetry
+from realm_swarm.mapping import FREE, OCCUPIED, GridSpec, OccupancyMap
+from realm_swarm.messages import MAX_ROBOTS, TruthMsg
+from realm_swarm.robot_messages import MapDelta, State, Telemetry
+from realm_swarm.team import HAS_TARGET, HOLDING, Record, TeamTable
 from realm_swarm.transport import Bus, Inbound, zenoh_config
 from realm_swarm.visibility import VisibleRegion
 from realm_swarm.viz.logger import SwarmLogger, symmetric_weights, weight_rgb, weighted_lambda2
 from realm_swarm.viz.subscriber import VizSubscriber
-from tests.rrd import read_rrd
+from realm_swarm.viz.team_map import FREE_GREY, OCCUPIED_GREY, RECORDER_OWNER, UNKNOWN_GREY, TeamMap
+from tests.rrd import image_at, read_rrd
 
 ANGLES = np.linspace(-np.pi, np.pi, 360, endpoint=False)
 ROOM = VisibleRegion.from_scan(np.full(360, 4.0), ANGLES, 10.0, 150.0).to_bytes()  # a round room, r = 4 m
@@ -138,8 +144,6 @@ def test_exploration_hooks_write_their_entities(tmp_path):
 
 
 def test_entity_paths_are_checked():
-    import pytest
-
     from realm_swarm import entities
 
     assert entities.robot_part(3, "region") == "world/robots/3/region"
@@ -187,3 +191,130 @@ def test_a_robot_whose_token_goes_is_cleared_from_the_map_and_logged(tmp_path):
     assert rows["/events"]["TextLog:text"] == [["robot 1 alive"], ["robot 1 gone"]]
     assert rows["/events"]["tick"] == [0, 4]
     assert any(k.startswith("Clear") for k in rows["/world/robots/1"])
+
+
+def test_reading_back_keeps_a_clear_chunk_ahead_of_the_pose_chunk_aligned_with_its_ticks(tmp_path):
+    # Chunks flushed together leave rerun's batcher in an order that changes per process; force the
+    # bad order (the Clear first) so the reader must pad each chunk's missing columns where its rows are.
+    rec = rr.RecordingStream("test-viz-order")
+    rec.save(tmp_path / "order.rrd")
+    rec.set_time("tick", sequence=5)
+    rec.log("world/robots/0", rr.Clear(recursive=True))
+    rec.flush()
+    for k in (3, 4, 5):
+        rec.set_time("tick", sequence=k)
+        rec.log("world/robots/0", rr.Points2D([[float(k), 0.0]]))
+    rec.flush()
+    rec.disconnect()
+    robot = read_rrd(tmp_path / "order.rrd")[0]["/world/robots/0"]
+    assert robot["tick"] == [3, 4, 5, 5]
+    assert [p[0][0] if p else None for p in robot["Points2D:positions"]] == [3.0, 4.0, None, 5.0]  # log order
+    assert robot["Clear:is_recursive"][2] == [True] and robot["Clear:is_recursive"][3] is None
+
+
+def with_team(st: State, *records: Record) -> State:
+    table = TeamTable()
+    for r in records:
+        table.put(r)
+    return dataclasses.replace(st, team=table.to_bytes())
+
+
+def test_a_robots_target_is_its_own_team_record_logged_when_it_changes(tmp_path):
+    def steps(lg: SwarmLogger) -> None:
+        # Robot 1 relays robot 0's target: it is robot 0's, not robot 1's.
+        lg.on_state(with_team(state(1, 0), Record(0, 0, 6.0, 6.0, 3.0, HAS_TARGET), Record(1, 0)), 1.0)
+        lg.on_state(with_team(state(0, 0), Record(0, 0, 6.0, 6.0, 3.0, HAS_TARGET)), 1.0)
+        lg.on_state(with_team(state(0, 1), Record(0, 1, 6.0, 6.0, 2.9, HAS_TARGET)), 1.1)  # same: not again
+        lg.on_state(with_team(state(0, 2), Record(0, 2, 7.5, 6.0, 2.0, HAS_TARGET | HOLDING)), 1.2)
+        lg.on_state(with_team(state(0, 3), Record(0, 3, 7.5, 6.0, 2.0, 0)), 1.3)  # stood down: cleared
+        lg.on_state(with_team(state(0, 4), Record(0, 4, 7.5, 6.0, 2.0, 0)), 1.4)
+
+    rows, _ = record(tmp_path, steps)
+    target = rows["/world/robots/0/target"]
+    assert target["tick"] == [0, 2, 3]
+    assert target["Points2D:positions"][:2] == [[[6.0, 6.0]], [[7.5, 6.0]]]
+    assert target["Points2D:labels"][0] == ["target 0"]
+    assert any(k.startswith("Clear") for k in target) and target["Points2D:positions"][2] is None
+    assert "/world/robots/1/target" not in rows
+
+
+SPEC = GridSpec.covering((0.0, 0.0, 8.0, 6.0), 0.2)
+RING = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+
+
+def robot_map(owner: int, xy: tuple[float, float]) -> OccupancyMap:
+    """Robot ``owner``'s map after three scans of a 2 m round room around ``xy``."""
+    m = OccupancyMap(SPEC, owner)
+    for _ in range(3):
+        m.integrate(np.array(xy), 0.0, np.full(RING.size, 2.0), RING, 10.0)
+    return m
+
+
+def delta(m: OccupancyMap, tick: int) -> MapDelta:
+    """What the robot sends (over the wire and back)."""
+    return MapDelta.from_bytes(MapDelta.build(m.owner, tick, m.take_pending(4096)).to_bytes())
+
+
+def test_the_team_map_is_the_sum_of_every_robots_newest_layer():
+    assert RECORDER_OWNER >= MAX_ROBOTS  # no robot's layer is mistaken for the recorder's own
+    a, b = robot_map(0, (2.0, 3.0)), robot_map(1, (6.0, 3.0))
+    team = TeamMap(SPEC)
+    assert team.merge(delta(a, 5)) > 0 and team.merge(delta(b, 5)) > 0
+    stale = MapDelta.build(0, 5, [(0, cr, cc, 1, a.chunk_data(0, cr, cc)) for cr, cc in [(0, 0)]])
+    assert team.merge(stale) == 0  # an older version of a chunk held is not taken
+    fused = a.layers[0].astype(np.int32) + b.layers[1]  # brute force: the sum of the layers
+    want = np.where(fused > OCCUPIED, OCCUPIED_GREY, np.where(fused < FREE, FREE_GREY, UNKNOWN_GREY))
+    image = team.image()
+    assert image.shape == (SPEC.rows, SPEC.cols) and np.array_equal(image, want)
+    assert not team.changed
+    r, c = SPEC.cell_of(np.array([[2.0, 3.0], [6.0, 3.0]])).T
+    assert (image[r, c] == FREE_GREY).all()  # each robot's own cell is free, row 0 at the bottom
+    r, c = SPEC.cell_of(np.array([[2.0, 5.05]]))[0]
+    assert image[r, c] == OCCUPIED_GREY  # the room's wall 2 m north of robot 0
+    bad = MapDelta.build(1, 6, [(1, 99, 0, 9, b.chunk_data(1, 0, 0))])
+    with pytest.raises(ValueError, match="outside"):
+        team.merge(bad)
+
+
+def test_the_team_map_is_logged_every_two_sim_seconds_and_at_the_end(tmp_path):
+    a = OccupancyMap(SPEC, 0)
+
+    def steps(lg: SwarmLogger) -> None:
+        lg.track_team_map(SPEC)
+        for k in range(30):  # 3 s at 10 Hz, a delta every tick
+            lg.on_truth(truth(k, ()), 10.0 + 0.1 * k)
+            a.integrate(np.array([2.0 + 0.1 * k, 3.0]), 0.0, np.full(RING.size, 2.0), RING, 10.0)
+            lg.on_map(delta(a, k), 10.0 + 0.1 * k)
+        assert lg.counts.map_deltas == 30 and lg.counts.maps_logged == 2  # at t = 0 s and 2 s
+
+    rows, _ = record(tmp_path, steps)
+    team = rows["/world/team_map"]
+    assert team["tick"] == [0, 20, 29]  # ...and the news since, at flush
+    assert team["sim_time"] == [0, 2_000_000_000, 2_900_000_000]
+    assert np.allclose(team["Transform3D:scale"][0], [[SPEC.cell_m, SPEC.cell_m, 1.0]])
+    assert np.allclose(team["Transform3D:translation"][0], [[SPEC.x0_m, SPEC.y0_m, 0.0]])
+    last = image_at(team, 2)
+    assert last.shape == (SPEC.rows, SPEC.cols)
+    r, c = SPEC.cell_of(np.array([[2.0, 3.0], [4.9, 3.0], [7.5, 3.0]])).T
+    assert list(last[r, c]) == [FREE_GREY, FREE_GREY, UNKNOWN_GREY]  # the path seen, beyond it not
+
+
+def test_map_deltas_are_decoded_only_with_a_grid_and_a_bad_one_is_counted(tmp_path):
+    rec = rr.RecordingStream("test-viz-map")
+    rec.save(tmp_path / "map.rrd")
+    bus = Bus(zenoh_config(ZenohConfig(multicast_scouting=False)))
+    try:
+        logger = SwarmLogger(rec)
+        sub = VizSubscriber("s", bus, logger, wall=lambda: 1.0)
+        good = MapDelta.build(0, 0, robot_map(0, (2.0, 3.0)).take_pending(4096)).to_bytes()
+        sub.handle(Inbound("realm/s/robot/0/map", b"\xc1junk"))  # no grid: not even decoded
+        assert sub.invalid_messages == 0
+        logger.track_team_map(SPEC)
+        sub.handle(Inbound("realm/s/robot/0/map", b"\xc1junk"))
+        sub.handle(Inbound("realm/s/robot/1/map", good))  # robot 0's delta on robot 1's key
+        sub.handle(Inbound("realm/s/robot/0/map", good))
+        assert sub.invalid_messages == 2 and logger.counts.map_deltas == 1
+        assert logger.team_map is not None and logger.team_map.chunks_taken > 0
+    finally:
+        bus.close()
+        rec.disconnect()
