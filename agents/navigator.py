@@ -41,9 +41,13 @@ class Navigator:
         """Replans in a row that found no path to the current goal."""
         self.target: Frontier | None = None
         """Exploration: the frontier this robot is headed for."""
-        self.visited: list[tuple[float, float]] = []
-        """Exploration: frontier targets reached (not picked again)."""
+        self.visited: list[tuple[float, float, float]] = []
+        """Exploration: (x, y [m], until [s, sim]) frontier targets not to pick again (reached:
+        for good; given up after a stall: for ``explore.retry_after_s``, since the team may
+        stand elsewhere by then)."""
         self.no_frontier_since: float | None = None
+        self.options = 0
+        """Reachable frontier clusters at the last pick."""
         self.plan_ms = 0.0
 
     def due(self, tick: int) -> bool:
@@ -114,15 +118,20 @@ class Navigator:
         mask = frontier_mask(self.map.free(), self.map.known(), self.planner.blocked)
         dist = self.planner.field * self.map.spec.cell_m
         options = [f for f in frontiers(self.map.spec, mask, dist, e.min_frontier_cells)
-                   if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y in self.visited)]
+                   if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y, until in self.visited if t_s < until)]
         keep = (self.target.x_m, self.target.y_m) if self.target is not None else None
         self.target = choose(self.robot_id, options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m, keep)
-        if self.target is None:
-            if self.no_frontier_since is None:
-                self.no_frontier_since = t_s
-        else:
+        self.options = len(options)
+        # Done means no reachable frontier at all (every one taken by others is not done).
+        if options:
             self.no_frontier_since = None
+        elif self.no_frontier_since is None:
+            self.no_frontier_since = t_s
         return self.target
+
+    def avoid(self, x_m: float, y_m: float, until_s: float) -> None:
+        """Do not pick the frontier at (x, y) [m] again before sim time ``until_s`` [s] (inf: never)."""
+        self.visited.append((x_m, y_m, until_s))
 
     def explore_done(self, t_s: float) -> bool:
         """No reachable frontier on the map for ``explore.done_after_s``."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 import zlib
 from collections.abc import Callable
@@ -110,8 +111,8 @@ class AgentNode:
         self.frontier: _GoalSlot | None = None
         """Exploration: the current frontier target."""
         self.frontiers_reached = 0
-        self._progress: tuple[float, float] | None = None
-        """(best path cost to the current goal [m], sim time it was reached [s]): stall detection."""
+        self._progress: tuple[float, float, float, float] | None = None
+        """(best path cost to the goal [m], sim time [s], robot x, y [m]) when progress was last made."""
         self.yield_until_s = -1.0
         """A stalled leader stands down until then (another robot with a target leads)."""
         self.stalls = 0
@@ -484,7 +485,7 @@ class AgentNode:
                 self.nav.failures = 0
                 self.nav.next_replan = self.tick  # plan for what comes next now
                 if slot.frontier:
-                    self.nav.visited.append((g.x_m, g.y_m))
+                    self.nav.avoid(g.x_m, g.y_m, math.inf)
                     self.nav.target = None
             if slot.frontier:
                 self.frontier = None
@@ -523,11 +524,17 @@ class AgentNode:
         """
         a = self.cfg.agent
         cost = self.goal_distance()
-        if self.role != "leader" or self.holding or cost < 0:
+        goal = self.goal
+        if self.role != "leader" or self.holding or cost < 0 or goal is None:
             self._progress = None
             return
-        if self._progress is None or cost < self._progress[0] - a.stall_m:
-            self._progress = (cost, self.t_s)
+        # A frontier target moves as the map grows (it recedes while the robot drives at it),
+        # so driving counts as progress too: 1 m from where the clock started.
+        assert self.position is not None
+        moved = self._progress is not None and math.hypot(self.position[0] - self._progress[2],
+                                                          self.position[1] - self._progress[3]) > 1.0
+        if self._progress is None or moved or cost < self._progress[0] - a.stall_m:
+            self._progress = (cost, self.t_s, float(self.position[0]), float(self.position[1]))
             return
         if self.t_s - self._progress[1] < a.stall_s:
             return
@@ -537,7 +544,7 @@ class AgentNode:
         if slot is not None and slot.frontier and self.nav is not None:
             log.info("robot %d: no progress to frontier (%.1f, %.1f) for %.0fs; giving it up", self.robot_id,
                      slot.goal.x_m, slot.goal.y_m, a.stall_s)
-            self.nav.visited.append((slot.goal.x_m, slot.goal.y_m))
+            self.nav.avoid(slot.goal.x_m, slot.goal.y_m, self.t_s + self.cfg.explore.retry_after_s)
             self.nav.target = None
             self.nav.next_replan = self.tick
             self.frontier = None

@@ -333,6 +333,8 @@ class ExploreConfig:
     gain_per_m: float = 0.5
     """Utility per metre of frontier (up to ``gain_cap_m``) against metres of path."""
     gain_cap_m: float = 10.0
+    retry_after_s: float = 45.0
+    """A frontier given up after a stall may be picked again after this long [s]."""
     done_after_s: float = 3.0
     """A robot reports exploration done after its map shows no reachable frontier this long [s]."""
 
@@ -344,6 +346,7 @@ class ExploreConfig:
         _positive("explore.gain_per_m", self.gain_per_m, allow_zero=True)
         _positive("explore.gain_cap_m", self.gain_cap_m)
         _positive("explore.done_after_s", self.done_after_s, allow_zero=True)
+        _positive("explore.retry_after_s", self.retry_after_s, allow_zero=True)
 
 
 @dataclass(frozen=True)
