@@ -23,6 +23,7 @@ from functools import partial
 import numpy as np
 import zenoh
 
+from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
 from agents.node import AgentNode
 from realm_swarm import keys
 from realm_swarm.config import Config
@@ -56,12 +57,19 @@ class _Pending:
 
 
 class AgentRunner:
-    """Drive one ``AgentNode`` over a ``Bus``."""
+    """Drive one ``AgentNode`` over a ``Bus``.
 
-    def __init__(self, cfg: Config, node: AgentNode, bus: Bus) -> None:
+    ``vehicle``: a MAVLink vehicle instead of the sim's robot. It injects the robot's odometry
+    and scans into the bus inbox (the same decode and node path as the sim's) and takes the
+    command; the runner then neither subscribes to the sim's odom/scan nor publishes cmd_vel.
+    """
+
+    def __init__(self, cfg: Config, node: AgentNode, bus: Bus, vehicle: MavlinkVehicle | None = None) -> None:
         self.cfg = cfg
         self.node = node
         self.bus = bus
+        self.vehicle = vehicle
+        self._had_peers = False
         self.swarm = cfg.run.swarm
         self.me = node.robot_id
         self.pending = _Pending()
@@ -70,9 +78,9 @@ class AgentRunner:
         """The sim's clock says it runs in lockstep (then waits are not bounded by the tick)."""
         self.queries: queue.SimpleQueue[_Query] = queue.SimpleQueue()
         s = self.swarm
-        for key in (keys.robot(s, self.me, "scan"), keys.robot(s, self.me, "odom"), keys.robot(s, self.me, "goal"),
-                    keys.sim(s, "links"), keys.sim(s, "clock"), keys.robots_all(s, "state"),
-                    keys.robots_all(s, "est")):
+        own = [] if vehicle is not None else [keys.robot(s, self.me, "scan"), keys.robot(s, self.me, "odom")]
+        for key in (*own, keys.robot(s, self.me, "goal"), keys.sim(s, "links"), keys.sim(s, "clock"),
+                    keys.robots_all(s, "state"), keys.robots_all(s, "est")):
             bus.subscribe(key)
         bus.subscribe_liveliness(keys.alive_all(s))
         self._queryable = bus.session.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
@@ -269,11 +277,24 @@ class AgentRunner:
         self._send_command(cmd, tel, compute + time.perf_counter() - busy)
 
     def _send_command(self, cmd: CmdVel, tel: Telemetry, compute_s: float) -> None:
-        """cmd_vel, then the telemetry that explains it (with the tick's compute time)."""
-        self.bus.put(keys.robot(self.swarm, self.me, "cmd_vel"), cmd.to_bytes())
+        """cmd_vel (or the vehicle's setpoint), then the telemetry that explains it (with the tick's compute time)."""
+        if self.vehicle is None:
+            self.bus.put(keys.robot(self.swarm, self.me, "cmd_vel"), cmd.to_bytes())
+        else:
+            self.vehicle.command(cmd, self._peers_stale())
         sent = sum(self.bus.sent_bytes.values())
         tel = dataclasses.replace(tel, bytes_sent=int(sent), step_ms=compute_s * 1e3)
+        if self.vehicle is not None:
+            v = self.vehicle
+            tel = dataclasses.replace(tel, failsafe_holds=v.stats.holds, link_losses=v.stats.link_losses,
+                                      holding=v.hold is not None)
         self.bus.put(keys.robot(self.swarm, self.me, "telemetry"), tel.to_bytes())
+
+    def _peers_stale(self) -> bool:
+        """Teammates alive, one heard before, none heard within ``agent.stale_s`` (vehicle failsafe)."""
+        fresh = bool(self.node.fresh_peers())
+        self._had_peers = self._had_peers or fresh
+        return self._had_peers and not fresh and len(self.node.alive) > 1
 
     def run(self, stop: threading.Event) -> None:
         """Until ``stop``: tick whenever a new scan (with its odometry) has arrived."""
@@ -284,10 +305,16 @@ class AgentRunner:
                 self.tick(stop)
 
 
-def main(cfg: Config, robot_id: int, stop: threading.Event | None = None) -> int:
-    """Run robot ``robot_id``; returns the exit code (0 stopped cleanly, 1 failed)."""
+def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicle_url: str | None = None) -> int:
+    """Run robot ``robot_id``; returns the exit code (0 stopped cleanly, 1 failed).
+
+    ``vehicle_url``: fly a MAVLink vehicle at this pymavlink connection string instead of the
+    sim's robot. It is set up (HEARTBEAT, streams, mode, arming) before the robot declares
+    itself alive, so a lockstep sim starts only once every vehicle is ready.
+    """
     stop = stop or threading.Event()
     bus: Bus | None = None
+    vehicle: MavlinkVehicle | None = None
     try:
         from sim_server.sim import load_world
 
@@ -300,14 +327,22 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None) -> int
         if rejected:
             raise ValueError(f"scenario goal rejected: {rejected[0]}")
         bus = Bus(zenoh_config(cfg.zenoh))
-        runner = AgentRunner(cfg, node, bus)
+        if vehicle_url is not None:
+            vehicle = MavlinkVehicle(cfg, robot_id, vehicle_url, bus.inbox.put)
+            vehicle.open(stop)
+        runner = AgentRunner(cfg, node, bus, vehicle)
         log.info("robot %d up in swarm %s", robot_id, cfg.run.swarm)
         runner.run(stop)
         return 0
+    except VehicleError as exc:
+        log.error("robot %d failed: %s", robot_id, exc)
+        return 0 if stop.is_set() else 1
     except (ValueError, RuntimeError, OSError) as exc:
         log.error("robot %d failed: %s", robot_id, exc)
         return 1
     finally:
+        if vehicle is not None:
+            vehicle.close()
         if bus is not None and not bus.close_within(3.0):
             log.error("robot %d: closing the Zenoh session hung for 3 s; exiting without it", robot_id)
             logging.shutdown()

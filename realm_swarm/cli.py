@@ -94,7 +94,7 @@ def _sim(args: argparse.Namespace) -> int:
         extra.append(f"run.duration_s={args.duration}")
     cfg = resolve_config(args, extra)
     base = Path(args.config).resolve().parent if args.config else None
-    code = runner.main(cfg, Path(args.out) if args.out else None, base, _stop_on_signals())
+    code = runner.main(cfg, Path(args.out) if args.out else None, base, _stop_on_signals(), args.mavlink)
     if args.out:
         summary = json.loads((Path(args.out) / "summary.json").read_text())
         print(format_summary(summary))
@@ -103,15 +103,18 @@ def _sim(args: argparse.Namespace) -> int:
 
 def _agent(args: argparse.Namespace) -> int:
     from agents import runner
+    from agents.mavlink_vehicle import parse_vehicle
 
     cfg = resolve_config(args)
-    if args.vehicle != "sim":
-        print(f"realm agent: vehicle {args.vehicle!r} is not available yet (only 'sim')", file=sys.stderr)
+    try:
+        url = parse_vehicle(args.vehicle)
+    except ValueError as exc:
+        print(f"realm agent: {exc}", file=sys.stderr)
         return 2
     if not 0 <= args.id < cfg.robots.count:
         print(f"realm agent: --id {args.id} outside the team 0..{cfg.robots.count - 1}", file=sys.stderr)
         return 2
-    return runner.main(cfg, args.id, _stop_on_signals())
+    return runner.main(cfg, args.id, _stop_on_signals(), url)
 
 
 def _goal(args: argparse.Namespace) -> int:
@@ -202,12 +205,18 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--lockstep", action="store_true", help="advance only when every live robot answered")
     sim.add_argument("--duration", type=float, help="sim time to run [s] (0 = until stopped)")
     sim.add_argument("--out", help="run directory to write (metrics.jsonl, summary.json, logs/)")
+    sim.add_argument("--mavlink", type=int, metavar="BASE_PORT",
+                     help="also expose robot i as a simulated MAVLink vehicle on UDP 127.0.0.1:BASE_PORT+i "
+                          "(system id i+1; mavlink.sim_autopilot picks ArduPilot or PX4 semantics)")
     add_common(sim)
     sim.set_defaults(func=_sim)
     agent = sub.add_parser("agent", help="run one robot: visible region, estimator and controller over Zenoh")
     agent.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")
     agent.add_argument("--id", type=int, required=True, help="robot id, 0..robots.count-1")
-    agent.add_argument("--vehicle", default="sim", help="'sim' (the simulator process)")
+    agent.add_argument("--vehicle", default="sim",
+                       help="'sim' (the simulator process) or 'mavlink:<pymavlink connection>', e.g. "
+                            "mavlink:udpout:127.0.0.1:14560 (a simulated vehicle), mavlink:udpin:0.0.0.0:14550, "
+                            "mavlink:tcp:127.0.0.1:5760, mavlink:/dev/ttyACM0,921600")
     add_common(agent)
     agent.set_defaults(func=_agent)
     launch = sub.add_parser("launch", help="start the sim and one process per robot; write a run directory")

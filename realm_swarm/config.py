@@ -267,6 +267,81 @@ class AgentConfig:
 
 
 @dataclass(frozen=True)
+class MavlinkConfig:
+    """MAVLink vehicles: the adapter (``realm agent --vehicle mavlink:URL``) and the simulated fleet.
+
+    The fleet is ``realm sim --mavlink BASE_PORT``; keys starting ``sim_`` are its settings.
+    """
+
+    heartbeat_wait_s: float = 10.0
+    """Adapter: wall time [s] to wait for the vehicle's first HEARTBEAT before giving up."""
+    link_timeout_s: float = 3.0
+    """Adapter: no HEARTBEAT for this long [s, wall] = link lost: hold, report, wait for it to return."""
+    setpoint_rate_hz: float = 20.0
+    """Adapter: velocity setpoints per second [Hz, wall], whatever the agent's tick (PX4 offboard needs >= 2)."""
+    stall_s: float = 0.5
+    """Adapter: hold when the last command answers vehicle telemetry older than this [s, vehicle time]."""
+    telemetry_interval_s: float = 0.1
+    """Adapter: interval asked for LOCAL_POSITION_NED, ATTITUDE, OBSTACLE_DISTANCE (SET_MESSAGE_INTERVAL) [s]."""
+    set_mode: bool = True
+    """Adapter: switch the vehicle to GUIDED (ArduPilot) or OFFBOARD (PX4) before commanding it."""
+    arm: bool = True
+    """Adapter: arm the vehicle (after the mode switch)."""
+    takeoff_alt_m: float = 0.0
+    """Adapter: take off to this height [m] after arming (0: no takeoff, e.g. a rover or a planar robot)."""
+    yaw_rate: bool = False
+    """Adapter: send the agent's yaw rate (type mask uses yaw_rate); off: heading is left alone."""
+    tick_clock: Literal["vehicle", "wall"] = "vehicle"
+    """Adapter: where control ticks come from: ``vehicle`` (LOCAL_POSITION_NED.time_boot_ms / dt: the
+    simulated fleet's time_boot_ms is sim time, so ticks match the sim's, lockstep too) or ``wall``
+    (Unix time / dt: a team of real vehicles booted at different times, clocks NTP-synchronised)."""
+    origins: list[list[float]] = field(default_factory=list)
+    """Adapter: per robot id, where its vehicle's local NED origin lies [[x, y], ...] [m; world]
+    (north = world +y); empty = every origin at the world origin (the simulated fleet)."""
+    source_system: int = 255
+    """Adapter: MAVLink system id the adapter sends as (component 191, onboard computer)."""
+    sim_autopilot: Literal["ardupilot", "px4"] = "ardupilot"
+    """Simulated fleet: ArduPilot-copter (GUIDED, custom_mode 4) or PX4 (OFFBOARD) semantics."""
+    sim_setpoint_timeout_s: float = 1.0
+    """Simulated fleet: no setpoint for this long [s, wall] -> the vehicle stops (zero velocity)."""
+    sim_obstacle_increment_deg: float = 1.0
+    """Simulated fleet: OBSTACLE_DISTANCE sector width [deg]; 1 sends a 360-beam scan as five 72-sector
+    messages, 5 sends one message."""
+    sim_home_lat_deg: float = 47.397742
+    sim_home_lon_deg: float = 8.545594
+    """Simulated fleet: geodetic position of the world origin (GLOBAL_POSITION_INT, HOME_POSITION)."""
+
+    def __post_init__(self) -> None:
+        for name in ("heartbeat_wait_s", "link_timeout_s", "stall_s", "telemetry_interval_s",
+                     "sim_setpoint_timeout_s", "sim_obstacle_increment_deg"):
+            _positive(f"mavlink.{name}", getattr(self, name))
+        if not 10.0 <= self.setpoint_rate_hz <= 200.0:
+            raise ConfigError(f"mavlink.setpoint_rate_hz: must be in [10, 200] Hz, got {self.setpoint_rate_hz}")
+        _positive("mavlink.takeoff_alt_m", self.takeoff_alt_m, allow_zero=True)
+        if self.tick_clock not in ("vehicle", "wall"):
+            raise ConfigError(f"mavlink.tick_clock: must be 'vehicle' or 'wall', got {self.tick_clock!r}")
+        if self.sim_autopilot not in ("ardupilot", "px4"):
+            raise ConfigError(f"mavlink.sim_autopilot: must be 'ardupilot' or 'px4', got {self.sim_autopilot!r}")
+        if any(len(o) != 2 for o in self.origins):
+            raise ConfigError("mavlink.origins: expected [x, y] pairs")
+        if not 1 <= self.source_system <= 255:
+            raise ConfigError(f"mavlink.source_system: must be in [1, 255], got {self.source_system}")
+        sectors = 360.0 / self.sim_obstacle_increment_deg
+        if abs(sectors - round(sectors)) > 1e-9 or not 8 <= round(sectors) <= 3600:
+            raise ConfigError(f"mavlink.sim_obstacle_increment_deg: must divide 360 into 8..3600 sectors, "
+                              f"got {self.sim_obstacle_increment_deg}")
+        if not (-90 <= self.sim_home_lat_deg <= 90 and -180 <= self.sim_home_lon_deg <= 180):
+            raise ConfigError("mavlink.sim_home_lat_deg/sim_home_lon_deg: not a position on Earth")
+
+    def origin(self, robot_id: int) -> tuple[float, float]:
+        """Robot ``robot_id``'s local NED origin [m; world]."""
+        if not self.origins:
+            return (0.0, 0.0)
+        x, y = self.origins[robot_id]
+        return (float(x), float(y))
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole scenario."""
 
@@ -279,8 +354,12 @@ class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     edges: EdgeParams = field(default_factory=EdgeParams)
     agent: AgentConfig = field(default_factory=AgentConfig)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
 
     def __post_init__(self) -> None:
+        if self.mavlink.origins and len(self.mavlink.origins) != self.robots.count:
+            raise ConfigError(f"mavlink.origins: expected {self.robots.count} [x, y] pairs (one per robot), "
+                              f"got {len(self.mavlink.origins)}")
         for k, g in enumerate(self.agent.goals):
             if g.robot >= self.robots.count:
                 raise ConfigError(f"agent.goals[{k}]: robot {g.robot} is not in the team of {self.robots.count}")

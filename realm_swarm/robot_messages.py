@@ -280,6 +280,12 @@ class Telemetry:
     """Goals not yet reached and held (0: the robot's task list is done)."""
     guard_cuts: int = 0
     """realm controller: ticks so far in which the step guard cut the wanted step."""
+    failsafe_holds: int = 0
+    """MAVLink vehicle: times so far the adapter switched to holding (link lost, stall, stale data)."""
+    link_losses: int = 0
+    """MAVLink vehicle: times so far the vehicle's HEARTBEAT stopped for ``mavlink.link_timeout_s``."""
+    holding: bool = False
+    """MAVLink vehicle: the adapter is holding (zero velocity) instead of flying the command."""
 
     def to_bytes(self) -> bytes:
         """Encode."""
@@ -328,4 +334,8 @@ class Telemetry:
             get_int(k, d, "goals_total", 0, 1_000_000),
             get_int(k, d, "goals_left", 0, 1_000_000),
             get_int(k, d, "guard_cuts", 0),
+            # Added with the MAVLink adapter: optional, so older senders still decode.
+            get_int(k, d, "failsafe_holds", 0) if "failsafe_holds" in d else 0,
+            get_int(k, d, "link_losses", 0) if "link_losses" in d else 0,
+            get_bool(k, d, "holding") if "holding" in d else False,
         )

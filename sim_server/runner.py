@@ -13,6 +13,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from realm_swarm.wire import DecodeError
 from sim_server.reports import AgentReports
 from sim_server.rundir import RunDir, Summary, tick_record
 from sim_server.sim import Observation, Simulator
+
+if TYPE_CHECKING:
+    from sim_server.mav_fleet import MavlinkFleet
 
 log = logging.getLogger("realm.sim")
 
@@ -79,6 +83,8 @@ class SimRunner:
         self.summary = Summary(cfg.robots.count, cfg.run.dt_s)
         self.reports = AgentReports(cfg.robots.count, cfg.run.dt_s)
         self._pending_record: tuple[Observation, int] | None = None
+        self.fleet: MavlinkFleet | None = None
+        """Simulated MAVLink vehicles (``--mavlink``): a robot they drive ignores cmd_vel."""
         bus.subscribe(keys.robots_all(self.swarm, "cmd_vel"))
         bus.subscribe(keys.robots_all(self.swarm, "telemetry"))
         bus.subscribe_liveliness(keys.alive_all(self.swarm))
@@ -199,7 +205,7 @@ class SimRunner:
         w = np.zeros(n)
         now = time.monotonic()
         if not self.cfg.run.lockstep:
-            late = [i for i in self.alive if i not in self.cmds or self.cmds[i].tick != tick]
+            late = [i for i in self.alive if not self._answered(i, tick)]
             if late:
                 self.stats.late_ticks += 1
                 self.stats.late_robot_ticks += len(late)
@@ -209,7 +215,20 @@ class SimRunner:
             if fresh:
                 v[i] = cmd.v
                 w[i] = cmd.yaw_rate
+        if self.fleet is not None:
+            t_s = tick * self.cfg.run.dt_s
+            for i in range(n):
+                if self.fleet.driven(i):
+                    vx, vy, rate = self.fleet.velocity(i, t_s if self.cfg.run.lockstep else None)
+                    v[i], w[i] = (vx, vy), rate
         return v, w
+
+    def _answered(self, robot_id: int, tick: int) -> bool:
+        """Robot ``robot_id``'s command for ``tick`` is in: cmd_vel, or a MAVLink setpoint stamped for it."""
+        cmd = self.cmds.get(robot_id)
+        if cmd is not None and cmd.tick == tick:
+            return True
+        return self.fleet is not None and self.fleet.answered(robot_id, tick * self.cfg.run.dt_s)
 
     def gather_lockstep(self, obs: Observation, stop: threading.Event) -> None:
         """Wait until every live robot has answered ``obs.tick``, or the lockstep timeout (counted).
@@ -225,7 +244,7 @@ class SimRunner:
                 raise RuntimeError(f"tick {tick}: every robot is gone; a lockstep run cannot go on")
             pending = sorted(
                 i for i in self.alive
-                if i not in self.cmds or self.cmds[i].tick != tick
+                if not self._answered(i, tick)
                 # Robots that report telemetry are waited for until their report of this tick is in.
                 or (i in self.reports.reporters and not self.reports.has(tick, i))
             )
@@ -243,7 +262,9 @@ class SimRunner:
                     tick, sorted(pending), self.cfg.run.lockstep_timeout_s,
                 )
                 return
-            self._drain(min(left, 0.1, max(resend - time.monotonic(), 0.0)))
+            # MAVLink answers arrive on the fleet's thread, not the bus: poll them often.
+            poll = 0.005 if self.fleet is not None else 0.1
+            self._drain(min(left, poll, max(resend - time.monotonic(), 0.0)))
 
     def run(self, stop: threading.Event, max_ticks: int | None) -> str:
         """Run until done; returns the status ("completed", "interrupted" or "failed")."""
@@ -261,6 +282,8 @@ class SimRunner:
             self._drain(0.0)
             obs = self.sim.sense()
             self.publish(obs)
+            if self.fleet is not None:
+                self.fleet.on_tick(obs, self.sim.lidar.angles, self.sim.lidar.max_range_m)
             self.summary.add(obs)
             self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
             if self.cfg.run.lockstep:
@@ -331,6 +354,7 @@ class SimRunner:
             sim_tick_ms_p99=float(np.percentile(ticks_ms, 99)),
             world=self.sim.world.name,
             lockstep=self.cfg.run.lockstep,
+            **({"mavlink_vehicles": self.fleet.summary()} if self.fleet is not None else {}),
             status=status,
             error=error,
         )
@@ -341,8 +365,12 @@ def main(
     out: Path | None = None,
     base: Path | None = None,
     stop: threading.Event | None = None,
+    mavlink_port: int | None = None,
 ) -> int:
-    """Run the sim process for ``cfg``; returns the exit code (0 completed, 1 failed, 130 interrupted)."""
+    """Run the sim process for ``cfg``; returns the exit code (0 completed, 1 failed, 130 interrupted).
+
+    ``mavlink_port``: also expose robot i as a simulated MAVLink vehicle on UDP 127.0.0.1:port+i.
+    """
     from realm_swarm.transport import zenoh_config
     from sim_server.sim import load_world
 
@@ -363,6 +391,11 @@ def main(
         log.info("world %s, %d robots at %s", sim.world.name, cfg.robots.count, np.round(sim.starts, 2).tolist())
         bus = Bus(zenoh_config(cfg.zenoh))
         runner = SimRunner(cfg, sim, bus, rundir)
+        if mavlink_port is not None:
+            from sim_server.mav_fleet import MavlinkFleet
+
+            runner.fleet = MavlinkFleet(cfg, mavlink_port)
+            runner.fleet.start()
         ticks = round(cfg.run.duration_s / cfg.run.dt_s) if cfg.run.duration_s > 0 else None
         status = runner.run(stop, ticks)
     except (ValueError, RuntimeError, OSError) as exc:
@@ -372,6 +405,8 @@ def main(
         error = f"{type(exc).__name__}: {exc}"
         log.exception("sim failed")
     finally:
+        if runner is not None and runner.fleet is not None:
+            runner.fleet.close()
         if bus is not None:
             bus.close()
         if rundir is not None:
