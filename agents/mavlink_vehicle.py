@@ -135,6 +135,8 @@ class MavlinkVehicle:
         self._latest_stamp: int | None = None
         self._last_command_wall = -math.inf
         self._z_ned: float | None = None
+        self._pose_wall = math.inf
+        """Wall time [s] the newest pose stamp arrived."""
 
     # ---- set-up -------------------------------------------------------------------------
     def open(self, stop: threading.Event | None = None) -> None:
@@ -279,11 +281,21 @@ class MavlinkVehicle:
         if self.target is None or src[0] != self.target[0]:
             return
         if kind == "COMMAND_ACK":
+            if msg.target_system not in (0, self.mc.source_system):
+                return  # an answer to another client of the same vehicle
             self.stats.acks[int(msg.command)] = int(msg.result)
             if msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
                 self._interval_answers.append(int(msg.result))
                 return
-            if msg.result != M.MAV_RESULT_ACCEPTED:
+            if msg.result == M.MAV_RESULT_ACCEPTED:
+                # Take the new state now rather than at the next (1 Hz) HEARTBEAT; it stays authoritative.
+                with self._lock:
+                    if msg.command == M.MAV_CMD_DO_SET_MODE:
+                        self.custom_mode = self.personality.guided_mode
+                    elif msg.command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+                        self.armed = True
+                self._next_request = 0.0
+            else:
                 log.warning("robot %d: vehicle answered command %d with result %d", self.robot_id, msg.command,
                             msg.result)
         elif kind == "LOCAL_POSITION_NED":
@@ -291,6 +303,8 @@ class MavlinkVehicle:
             if not all(math.isfinite(v) for v in values):
                 raise ValueError("non-finite LOCAL_POSITION_NED")
             with self._lock:
+                if self._pose is None or int(msg.time_boot_ms) != self._pose[0]:
+                    self._pose_wall = self.clock()
                 self._pose = (int(msg.time_boot_ms), msg.x, msg.y, msg.vx, msg.vy)
                 self._z_ned = float(msg.z)
             if self.mc.tick_clock == "vehicle":
@@ -365,7 +379,7 @@ class MavlinkVehicle:
             self._tick(math.floor(t / self.cfg.run.dt_s), t - self._t0_wall)
         with self._lock:
             reason = hold_reason(FailsafeInputs(
-                now, self.last_heartbeat, self.mc.link_timeout_s,
+                now, self.last_heartbeat, self.mc.link_timeout_s, now - self._pose_wall, self.mc.telemetry_timeout_s,
                 None if self._latest_stamp is None else self._latest_stamp / 1000.0,
                 None if self._command_stamp_ms is None else self._command_stamp_ms / 1000.0,
                 self.mc.stall_s, self._peers_stale,

@@ -158,7 +158,7 @@ def _launch(args: argparse.Namespace) -> int:
 
     cfg = resolve_config(args)
     out = Path(args.out) if args.out else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-    code = launch.main(cfg, args.config, list(args.overrides), out, args.lockstep, _stop_on_signals())
+    code = launch.main(cfg, args.config, list(args.overrides), out, args.lockstep, _stop_on_signals(), args.mavlink)
     summary = out / "summary.json"
     if summary.exists():
         print(format_summary(json.loads(summary.read_text())))
@@ -223,6 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")
     launch.add_argument("--lockstep", action="store_true", help="reproducible, faster than real time")
     launch.add_argument("--out", help="run directory (default runs/<timestamp>)")
+    launch.add_argument("--mavlink", type=int, metavar="BASE_PORT",
+                        help="robots are simulated MAVLink vehicles on UDP 127.0.0.1:BASE_PORT+i, flown by the "
+                             "agents through --vehicle mavlink:...")
     add_common(launch)
     launch.set_defaults(func=_launch)
     ev = sub.add_parser("eval", help="run scenarios x controller variants x seeds headless; write a table")

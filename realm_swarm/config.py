@@ -279,6 +279,10 @@ class MavlinkConfig:
     """Adapter: no HEARTBEAT for this long [s, wall] = link lost: hold, report, wait for it to return."""
     setpoint_rate_hz: float = 20.0
     """Adapter: velocity setpoints per second [Hz, wall], whatever the agent's tick (PX4 offboard needs >= 2)."""
+    telemetry_timeout_s: float = 1.5
+    """Adapter: hold when no new pose telemetry has come for this long [s, wall] (a lockstep sim waiting
+    longer than this for a slow robot shows up as a hold that is never flown: the sim applies the
+    setpoint stamped for the tick, which came first)."""
     stall_s: float = 0.5
     """Adapter: hold when the last command answers vehicle telemetry older than this [s, vehicle time]."""
     telemetry_interval_s: float = 0.1
@@ -312,7 +316,7 @@ class MavlinkConfig:
     """Simulated fleet: geodetic position of the world origin (GLOBAL_POSITION_INT, HOME_POSITION)."""
 
     def __post_init__(self) -> None:
-        for name in ("heartbeat_wait_s", "link_timeout_s", "stall_s", "telemetry_interval_s",
+        for name in ("heartbeat_wait_s", "link_timeout_s", "telemetry_timeout_s", "stall_s", "telemetry_interval_s",
                      "sim_setpoint_timeout_s", "sim_obstacle_increment_deg"):
             _positive(f"mavlink.{name}", getattr(self, name))
         if not 10.0 <= self.setpoint_rate_hz <= 200.0:

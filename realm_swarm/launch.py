@@ -57,8 +57,13 @@ def main(
     out: Path,
     lockstep: bool,
     stop: threading.Event,
+    mavlink_port: int | None = None,
 ) -> int:
-    """Run the scenario; returns the sim's exit code (non-zero when the run failed)."""
+    """Run the scenario; returns the sim's exit code (non-zero when the run failed).
+
+    ``mavlink_port``: the sim exposes robot i as a MAVLink vehicle on UDP 127.0.0.1:port+i and
+    every robot process flies it (``--vehicle mavlink:udpout:127.0.0.1:port+i``).
+    """
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     port = free_loopback_port()
@@ -87,9 +92,14 @@ def main(
     mode = ["--lockstep"] if lockstep else []
     agent_mode = ["--set", "run.lockstep=true"] if lockstep else []
     wait = ["--set", "run.wait_for_team=true"]
-    sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, *wait, "--out", str(out), *sim_net])
+    fleet = ["--mavlink", str(mavlink_port)] if mavlink_port is not None else []
+
+    def vehicle(i: int) -> list[str]:
+        return [] if mavlink_port is None else ["--vehicle", f"mavlink:udpout:127.0.0.1:{mavlink_port + i}"]
+
+    sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, *wait, *fleet, "--out", str(out), *sim_net])
     agents = {
-        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_mode, *agent_net])
+        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_mode, *vehicle(i), *agent_net])
         for i in range(cfg.robots.count)
     }
     log.info("launched sim (pid %d) and %d robots; run directory %s", sim.pid, len(agents), out)
