@@ -14,6 +14,9 @@ from realm_swarm.ned import enu_to_ned, yaw_rate_enu_to_ned
 
 YAW_RATE_MAX_RPS = math.pi
 """Largest yaw rate sent [rad/s]."""
+FLOAT32_MARGIN = 1e-6
+"""A capped speed is set this fraction below U_max: MAVLink carries float32, whose rounding
+(relative 6e-8) must not lift it above the bound on the vehicle side."""
 
 
 @dataclass(frozen=True)
@@ -49,8 +52,9 @@ def velocity_setpoint(
 ) -> Setpoint:
     """A setpoint for a command [m/s, rad/s; world frame, ENU]: NaN/inf -> hold, speed capped at ``u_max_mps``.
 
-    The horizontal speed of the result never exceeds ``u_max_mps`` (a faster command keeps its
-    direction); the yaw rate is capped at ``YAW_RATE_MAX_RPS``. ``problem`` says what was changed.
+    The horizontal speed of the result never exceeds ``u_max_mps``, also once rounded to float32
+    for the wire (a faster command keeps its direction, at ``u_max_mps (1 - FLOAT32_MARGIN)``);
+    the yaw rate is capped at ``YAW_RATE_MAX_RPS``. ``problem`` says what was changed.
     """
     if not (math.isfinite(u_max_mps) and u_max_mps > 0):
         raise ValueError(f"u_max_mps: must be finite and > 0, got {u_max_mps}")
@@ -62,9 +66,8 @@ def velocity_setpoint(
     problem = None
     vx, vy = float(vx_world), float(vy_world)
     speed = math.hypot(vx, vy)
-    if speed > u_max_mps:
-        # Scale a hair below the bound so float rounding in the NED swap cannot cross it.
-        k = u_max_mps / speed * (1.0 - 1e-12)
+    if speed > u_max_mps * (1.0 - FLOAT32_MARGIN):
+        k = u_max_mps / speed * (1.0 - FLOAT32_MARGIN)
         vx, vy = vx * k, vy * k
         problem = f"speed {speed:.3g} m/s above U_max {u_max_mps:.3g} m/s: scaled down"
     rate = float(yaw_rate_world) if use_yaw_rate else 0.0

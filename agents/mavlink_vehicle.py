@@ -208,8 +208,11 @@ class MavlinkVehicle:
         if sp.problem is not None:
             self.stats.clipped_commands += 1
             n = self.stats.clipped_commands
+            # Speeds just above U_max are routine (the controller's sum is bounded by the vehicle);
+            # a non-finite command is a bug worth a warning.
+            level = logging.WARNING if "non-finite" in sp.problem else logging.DEBUG
             if n <= 10 or n % 100 == 0:
-                log.warning("robot %d: command #%d changed before sending: %s", self.robot_id, n, sp.problem)
+                log.log(level, "robot %d: command #%d changed before sending: %s", self.robot_id, n, sp.problem)
         with self._lock:
             self._command = sp
             self._command_stamp_ms = self._stamp_for_tick.get(cmd.tick, self._command_stamp_ms)

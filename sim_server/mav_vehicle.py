@@ -252,6 +252,7 @@ class VehicleLogic:
             "setpoints_invalid": st.invalid, "setpoint_timeouts": st.timeouts, "setpoint_rate_hz": st.rate_hz(),
             "setpoint_max_gap_s": st.max_gap_s(), "type_masks": sorted(st.type_masks), "frames": sorted(st.frames),
             "max_speed_mps": st.max_speed_mps,
+            "last_setpoint_ned": None if st.last is None else [st.last.vx, st.last.vy, st.last.vz],
         }
 
 

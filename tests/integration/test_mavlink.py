@@ -1,0 +1,138 @@
+"""The MAVLink adapter flying the simulated MAVLink fleet, all real processes over UDP loopback.
+
+Vehicle-side facts (mode, arming, setpoint rate, type mask, frame, values) are what the sim's
+vehicles recorded (summary.json ``mavlink_vehicles``) or what a relay between the two saw.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from realm_swarm.mavlink_link import PX4_MAIN_OFFBOARD, TYPE_MASK_VELOCITY_NO_YAW_RATE, mavlink, px4_main_mode
+from tests.integration.mavlink_peers import Relay, free_udp_base
+from tests.integration.procs import free_port, loopback_args, running, spawn, stop, wait_for
+
+START = (2.0, 2.0)
+GOAL = (8.0, 5.0)
+
+
+def common(swarm: str, *extra: str) -> list[str]:
+    args = ["--set", f'run.swarm="{swarm}"', "--set", "robots.count=1",
+            "--set", f"robots.starts=[[{START[0]}, {START[1]}]]",
+            "--set", f"agent.goals=[{{robot=0, x={GOAL[0]}, y={GOAL[1]}}}]", "--set", "run.stop_when_done=false"]
+    for e in extra:
+        args += ["--set", e]
+    return args
+
+
+def positions(out) -> list[tuple[float, float]]:
+    path = out / "metrics.jsonl"
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(tuple(json.loads(line)["positions"]["0"]))
+        except (ValueError, KeyError):
+            pass  # a line being written
+    return rows
+
+
+def moved(out, metres: float) -> bool:
+    p = positions(out)
+    return bool(p) and math.dist(p[-1], START) > metres
+
+
+def text(path) -> str:
+    return path.read_text() if path.exists() else ""
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_adapter_sets_mode_arms_and_streams_velocity_setpoints_the_vehicle_flies(tmp_path, autopilot):
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    zport, mport = free_port(), free_udp_base(1)
+    args = common(swarm, f'mavlink.sim_autopilot="{autopilot}"')
+    out = tmp_path / "run"
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", "--mavlink", str(mport), "--out", str(out),
+                 *args, *loopback_args(zport, listen=True)], tmp_path / "sim.log")
+    agent = spawn(["-m", "realm_swarm.cli", "agent", "--id", "0", "--vehicle", f"mavlink:udpout:127.0.0.1:{mport}",
+                   *args, *loopback_args(zport, listen=False)], tmp_path / "agent.log")
+    with running(agent, sim):
+        wait_for(lambda: "vehicle ready" in text(tmp_path / "agent.log"), 60, "the vehicle to be set up")
+        wait_for(lambda: moved(out, 1.5), 60, "the robot to move 1.5 m")
+        assert agent.poll() is None and sim.poll() is None
+        assert stop(sim) == 130  # interrupted: writes summary.json
+    summary = json.loads((out / "summary.json").read_text())
+    v = summary["mavlink_vehicles"]["0"]
+    assert v["system_id"] == 1 and v["armed"] and v["guided"]
+    if autopilot == "px4":
+        assert px4_main_mode(v["custom_mode"]) == PX4_MAIN_OFFBOARD
+    else:
+        assert v["custom_mode"] == 4  # ArduCopter GUIDED
+    # The commands the adapter sent: stream intervals, the mode, arming.
+    assert {"511", "176", "400"} <= set(v["commands"])
+    # The stream as the vehicle received it: >= 10 Hz (configured 20), no gap a PX4 would time out on.
+    assert v["setpoint_rate_hz"] >= 15.0, v
+    assert v["setpoint_max_gap_s"] < 0.25, v
+    assert v["type_masks"] == [TYPE_MASK_VELOCITY_NO_YAW_RATE] and v["frames"] == [mavlink.MAV_FRAME_LOCAL_NED]
+    assert v["setpoints_invalid"] == 0 and v["setpoints_accepted"] > 20
+    assert 0.1 < v["max_speed_mps"] <= 1.0 + 1e-6  # robots.u_max_mps
+    # Values: the goal lies east-north-east of the start, so the vehicle got +east more than +north.
+    n, e, d = v["last_setpoint_ned"]
+    assert e > 0.05 and e > n > -0.05 and d == 0.0
+    # ...and the robot went that way in the world frame.
+    p = np.array(positions(out)[-1])
+    assert np.dot(p - START, np.subtract(GOAL, START)) > 0.9 * np.linalg.norm(p - START) * np.linalg.norm(
+        np.subtract(GOAL, START))
+
+
+def test_link_loss_makes_the_adapter_hold_and_it_resumes_when_the_link_returns(tmp_path):
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    zport, mport = free_port(), free_udp_base(1)
+    relay = Relay(mport)
+    args = common(swarm, "mavlink.link_timeout_s=1.0", "mavlink.telemetry_timeout_s=5.0")
+    out = tmp_path / "run"
+    log = tmp_path / "agent.log"
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", "--mavlink", str(mport), "--out", str(out),
+                 *args, *loopback_args(zport, listen=True)], tmp_path / "sim.log")
+    agent = spawn(["-m", "realm_swarm.cli", "agent", "--id", "0", "--vehicle", f"mavlink:udpout:127.0.0.1:{relay.port}",
+                   *args, *loopback_args(zport, listen=False)], log)
+    try:
+        with running(agent, sim):
+            wait_for(lambda: "vehicle ready" in text(log), 60, "the vehicle to be set up")
+
+            def flying(since: float) -> bool:
+                return any(abs(s.msg.vx) + abs(s.msg.vy) > 0.05 for s in relay.setpoints(since))
+
+            wait_for(lambda: flying(0.0), 60, "non-zero setpoints")
+            cut = time.monotonic()
+            relay.cut.set()  # the vehicle stops answering
+            wait_for(lambda: "link lost" in text(log), 10, "the adapter to notice the link loss")
+            lost = time.monotonic()
+            time.sleep(1.0)  # let the hold stream for a second (the condition is the record below)
+            held = relay.setpoints(lost + 0.05)
+            assert len(held) >= 10  # still streaming at >= 10 Hz while the link is down
+            assert all(s.msg.vx == 0.0 and s.msg.vy == 0.0 and s.msg.vz == 0.0 for s in held)
+            assert lost - cut < 1.0 + 1.5  # link_timeout_s plus polling
+            restored = time.monotonic()
+            relay.cut.clear()
+            wait_for(lambda: "link back" in text(log), 10, "the adapter to see the link again")
+            wait_for(lambda: flying(restored), 20, "non-zero setpoints after the link returned")
+            # Garbage and NaN telemetry from the "vehicle" are counted and logged, never fatal.
+            nan_pose = mavlink.MAVLink(None, srcSystem=1, srcComponent=1).local_position_ned_encode(
+                10, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)
+            relay.inject(b"\xfd\x09garbage-not-mavlink\x00\xff")
+            relay.inject(nan_pose.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
+            wait_for(lambda: "non-finite LOCAL_POSITION_NED" in text(log), 10, "the NaN pose to be counted")
+            after = time.monotonic()
+            wait_for(lambda: flying(after), 10, "the adapter to keep flying")
+            assert agent.poll() is None
+    finally:
+        relay.close()
+    assert "failsafe hold: link lost" in text(log)
