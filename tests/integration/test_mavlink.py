@@ -16,7 +16,7 @@ import pytest
 
 from realm_swarm.mavlink_link import PX4_MAIN_OFFBOARD, TYPE_MASK_VELOCITY_NO_YAW_RATE, mavlink, px4_main_mode
 from tests.integration.mavlink_peers import Relay, free_udp_base
-from tests.integration.procs import free_port, loopback_args, running, spawn, stop, wait_for
+from tests.integration.procs import ROOT, free_port, loopback_args, running, spawn, stop, wait_for
 
 START = (2.0, 2.0)
 GOAL = (8.0, 5.0)
@@ -127,12 +127,48 @@ def test_link_loss_makes_the_adapter_hold_and_it_resumes_when_the_link_returns(t
             # Garbage and NaN telemetry from the "vehicle" are counted and logged, never fatal.
             nan_pose = mavlink.MAVLink(None, srcSystem=1, srcComponent=1).local_position_ned_encode(
                 10, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)
-            relay.inject(b"\xfd\x09garbage-not-mavlink\x00\xff")
             relay.inject(nan_pose.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
             wait_for(lambda: "non-finite LOCAL_POSITION_NED" in text(log), 10, "the NaN pose to be counted")
+            relay.inject(b"\xfd\x09garbage-not-mavlink\x00\xff")
+            wait_for(lambda: "bad data" in text(log), 10, "the garbage to be counted")
             after = time.monotonic()
             wait_for(lambda: flying(after), 10, "the adapter to keep flying")
             assert agent.poll() is None
     finally:
         relay.close()
     assert "failsafe hold: link lost" in text(log)
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_mavsdk_connects_reads_telemetry_arms_and_px4_offboard_flies(tmp_path, autopilot):
+    import subprocess
+    import sys
+
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    zport, mport = free_port(), free_udp_base(2)
+    # Two robots: MAVSDK talks to the second (system id 2, port base + 1).
+    args = ["--set", f'run.swarm="{swarm}"', "--set", "robots.count=2",
+            "--set", "robots.starts=[[2.0, 2.0], [3.0, 5.0]]", "--set", f'mavlink.sim_autopilot="{autopilot}"']
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", "--mavlink", str(mport), *args,
+                 *loopback_args(zport, listen=True)], tmp_path / "sim.log")
+    client = [sys.executable, "tests/integration/mavsdk_client.py", str(mport + 1)]
+    if autopilot == "px4":
+        client.append("--offboard")
+    with running(sim):
+        wait_for(lambda: "MAVLink fleet" in text(tmp_path / "sim.log"), 60, "the fleet to be up")
+        done = subprocess.run(client, capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert sim.poll() is None
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["version"].startswith("v4.")
+    assert out["autopilot_found"] and out["connected"] and out["system_id"] == 2
+    assert out["autopilot_type"] == ("PX4" if autopilot == "px4" else "ARDUPILOT")
+    # Robot 1 stands at world (3, 5): 5 m north, 3 m east of the shared local origin.
+    assert math.isclose(out["north_m"], 5.0, abs_tol=0.01) and math.isclose(out["east_m"], 3.0, abs_tol=0.01)
+    assert out["latitude_deg"] > 47.39 and out["longitude_deg"] > 8.54
+    assert out["is_armable"] and out["armed_before"] is False
+    assert out["arm"] == "SUCCESS" and out["armed_after"] is True
+    if autopilot == "px4":
+        assert out["offboard_start"] == "SUCCESS"
+        assert out["velocity_north_m_s"] == pytest.approx(0.5, abs=0.05)
+        assert abs(out["velocity_east_m_s"]) < 0.05
