@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import time
 import uuid
 
@@ -172,3 +173,81 @@ def test_mavsdk_connects_reads_telemetry_arms_and_px4_offboard_flies(tmp_path, a
         assert out["offboard_start"] == "SUCCESS"
         assert out["velocity_north_m_s"] == pytest.approx(0.5, abs=0.05)
         assert abs(out["velocity_east_m_s"]) < 0.05
+
+
+def test_mavproxy_routes_heartbeats_telemetry_and_commands_and_the_vehicle_counts_bad_input(tmp_path):
+    import sys
+    from pathlib import Path
+
+    from realm_swarm.mavlink_link import connect
+
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    zport, mport, cport = free_port(), free_udp_base(1), free_udp_base(1)
+    args = ["--set", f'run.swarm="{swarm}"', "--set", "robots.count=1", "--set", "robots.starts=[[3.0, 5.0]]"]
+    out = tmp_path / "run"
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", "--mavlink", str(mport), "--out", str(out), *args,
+                 *loopback_args(zport, listen=True)], tmp_path / "sim.log")
+    client = connect(f"udpin:127.0.0.1:{cport}", 250, 190)
+    mavproxy = Path(sys.executable).parent / "mavproxy.py"
+    proxy = spawn([str(mavproxy), f"--master=udpout:127.0.0.1:{mport}", f"--out=udpout:127.0.0.1:{cport}",
+                   "--daemon", "--non-interactive", f"--state-basedir={tmp_path}",
+                   f"--logfile={tmp_path / 'mav.tlog'}"],
+                  tmp_path / "mavproxy.log")
+    seen: dict[str, object] = {}
+
+    def pump() -> None:
+        while (m := client.recv_match(blocking=False)) is not None:
+            if m.get_srcSystem() == 1:
+                seen[m.get_type()] = m
+
+    try:
+        with running(proxy, sim):
+            wait_for(lambda: (pump() or True) and {"HEARTBEAT", "LOCAL_POSITION_NED", "OBSTACLE_DISTANCE",
+                                                   "ATTITUDE", "SYS_STATUS"} <= set(seen), 60,
+                     "the vehicle's heartbeat and telemetry through MAVProxy")
+            hb = seen["HEARTBEAT"]
+            assert hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.type == mavlink.MAV_TYPE_QUADROTOR
+            assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            pos = seen["LOCAL_POSITION_NED"]
+            assert math.isclose(pos.x, 5.0, abs_tol=1e-3) and math.isclose(pos.y, 3.0, abs_tol=1e-3)
+
+            def acked(cmd: int) -> bool:
+                pump()
+                return "COMMAND_ACK" in seen and seen["COMMAND_ACK"].command == cmd
+
+            def command(cmd: int, *params: float) -> object:
+                # UDP through a router: send again (as a GCS does) until the answer comes back.
+                seen.pop("COMMAND_ACK", None)
+                for _ in range(20):
+                    client.mav.command_long_send(1, 1, cmd, 0, *params, *([0.0] * (7 - len(params))))
+                    try:
+                        wait_for(lambda: acked(cmd), 1.0, f"COMMAND_ACK for {cmd}")
+                        return seen["COMMAND_ACK"]
+                    except AssertionError:
+                        continue
+                raise AssertionError(f"no COMMAND_ACK for command {cmd} through MAVProxy")
+
+            ack = command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED and ack.target_system == 250
+            seen.pop("HEARTBEAT")
+            wait_for(lambda: (pump() or True) and "HEARTBEAT" in seen
+                     and bool(seen["HEARTBEAT"].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), 10,
+                     "an armed HEARTBEAT")
+            ack = command(mavlink.MAV_CMD_DO_SET_SERVO, 5.0, 1500.0)
+            assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+            # Bad input straight at the vehicle port: garbage bytes and a NaN setpoint.
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+                bad = mavlink.MAVLink(None, srcSystem=251, srcComponent=1).set_position_target_local_ned_encode(
+                    0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, math.nan, 0.0, 0.0, 0, 0, 0, 0, 0)
+                raw.sendto(bad.pack(mavlink.MAVLink(None, srcSystem=251, srcComponent=1)), ("127.0.0.1", mport))
+                # (garbage last: pymavlink's parser reads a link as one stream, so a bogus length in
+                # it swallows the start of the next datagram, which is then counted as bad data too)
+                raw.sendto(b"\xfe\x21not a mavlink frame at all", ("127.0.0.1", mport))
+            ack = command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)  # and it still answers
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+            assert sim.poll() is None and proxy.poll() is None
+            assert stop(sim) == 130
+    finally:
+        client.close()
+    v = json.loads((out / "summary.json").read_text())["mavlink_vehicles"]["0"]
+    assert v["invalid_messages"] >= 1 and v["setpoints_invalid"] == 1 and v["setpoints_accepted"] == 0
