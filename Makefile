@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint bench demo clean
+.PHONY: test lint bench demo demo-mavlink clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ bench: $(STAMP)
 # The paper's navigation demo on the built-in office: sim + 4 robot processes, lockstep, headless.
 demo: $(STAMP)
 	$(BIN)/realm launch configs/demo.toml --lockstep --out runs/demo
+
+# The same demo with every robot flying a simulated MAVLink vehicle (UDP 14560..14563).
+demo-mavlink: $(STAMP)
+	$(BIN)/realm launch configs/demo.toml --lockstep --mavlink 14560 --out runs/demo-mavlink
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
