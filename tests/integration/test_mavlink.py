@@ -69,6 +69,7 @@ def test_adapter_sets_mode_arms_and_streams_velocity_setpoints_the_vehicle_flies
         wait_for(lambda: moved(out, 1.5), 60, "the robot to move 1.5 m")
         assert agent.poll() is None and sim.poll() is None
         assert stop(sim) == 130  # interrupted: writes summary.json
+        assert stop(agent) == 0  # SIGINT: a last hold setpoint, the link closed, a clean exit
     summary = json.loads((out / "summary.json").read_text())
     v = summary["mavlink_vehicles"]["0"]
     assert v["system_id"] == 1 and v["armed"] and v["guided"]
