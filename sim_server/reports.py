@@ -33,6 +33,8 @@ class AgentReports:
         self.goals_left: dict[int, int] = {}
         self.guard_cuts: dict[int, int] = {}
         self.invalid: dict[int, int] = {}
+        self.failsafe: dict[int, tuple[int, int]] = {}
+        """MAVLink robots: (failsafe holds, link losses) so far."""
 
     def add(self, tel: Telemetry) -> None:
         """Store one robot's telemetry."""
@@ -43,6 +45,7 @@ class AgentReports:
         self.goals_left[tel.robot_id] = tel.goals_left
         self.guard_cuts[tel.robot_id] = tel.guard_cuts
         self.invalid[tel.robot_id] = tel.invalid_messages
+        self.failsafe[tel.robot_id] = (tel.failsafe_holds, tel.link_losses)
 
     def all_goals_done(self, robots: int) -> bool:
         """Every robot has reported, had goals, and has none left."""
@@ -113,4 +116,6 @@ class AgentReports:
             "goals_total": sum(g[1] for g in self.goals.values()) if self.goals else None,
             "agent_invalid_messages": sum(self.invalid.values()),
             "guard_cuts": sum(self.guard_cuts.values()),
+            "failsafe_holds": sum(h for h, _ in self.failsafe.values()),
+            "link_losses": sum(n for _, n in self.failsafe.values()),
         }

@@ -35,6 +35,7 @@ def test_demo_over_mavlink_keeps_true_los_on_every_tick_and_reaches_every_goal(t
     assert summary["collisions"] == 0 and summary["false_edges"] == 0
     assert summary["missed_ticks"] == 0 and summary["invalid_messages"] == 0
     assert summary["speed_clipped"] == 0  # the adapter bounded every setpoint by U_max itself
+    assert summary["failsafe_holds"] == 0 and summary["link_losses"] == 0  # no false alarm in 1500 ticks
     assert all(code == 0 for code in summary["robot_exit_codes"].values())
     vehicles = summary["mavlink_vehicles"]
     assert sorted(vehicles) == ["0", "1", "2", "3"]

@@ -110,6 +110,21 @@ def test_telemetry_round_trips():
     assert Telemetry.from_bytes(t.to_bytes()) == t
 
 
+def test_telemetry_failsafe_fields_round_trip_and_are_optional_on_the_wire():
+    t = Telemetry(1, 5, 0.5, 0.7, -0.3, True, {}, {}, 0.2, 0.8, 1.5, "leader", 0, 10, failsafe_holds=2,
+                  link_losses=1, holding=True)
+    assert Telemetry.from_bytes(t.to_bytes()) == t
+    old = msgpack.unpackb(t.to_bytes())
+    for key in ("failsafe_holds", "link_losses", "holding"):
+        del old[key]
+    back = Telemetry.from_bytes(msgpack.packb(old))  # a sender from before the MAVLink adapter
+    assert back == dataclasses.replace(t, failsafe_holds=0, link_losses=0, holding=False)
+    bad = msgpack.unpackb(t.to_bytes())
+    bad["failsafe_holds"] = -1
+    with pytest.raises(DecodeError, match="failsafe_holds"):
+        Telemetry.from_bytes(msgpack.packb(bad))
+
+
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats() | st.text(max_size=8),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
