@@ -252,3 +252,19 @@ def test_mavproxy_routes_heartbeats_telemetry_and_commands_and_the_vehicle_count
         client.close()
     v = json.loads((out / "summary.json").read_text())["mavlink_vehicles"]["0"]
     assert v["invalid_messages"] >= 1 and v["setpoints_invalid"] == 1 and v["setpoints_accepted"] == 0
+
+
+def test_an_agent_whose_vehicle_never_answers_exits_with_a_clear_error(tmp_path):
+    import subprocess
+    import sys
+
+    mport = free_udp_base(1)  # nothing listens there
+    args = [sys.executable, "-m", "realm_swarm.cli", "agent", "--id", "0",
+            "--vehicle", f"mavlink:udpout:127.0.0.1:{mport}",
+            "--set", f'run.swarm="t{uuid.uuid4().hex[:8]}"', "--set", "robots.count=1",
+            "--set", "mavlink.heartbeat_wait_s=1.5", *loopback_args(free_port(), listen=True)]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert done.returncode == 1
+    assert "no HEARTBEAT from an autopilot on udpout:127.0.0.1" in done.stderr and "within 2 s" in done.stderr
+    bad = subprocess.run([*args[:7], "mavlink", *args[8:]], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert bad.returncode == 2 and "expected 'sim' or 'mavlink:<connection>'" in bad.stderr
