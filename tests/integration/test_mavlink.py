@@ -58,7 +58,9 @@ def text(path) -> str:
 def test_adapter_sets_mode_arms_and_streams_velocity_setpoints_the_vehicle_flies(tmp_path, autopilot):
     swarm = f"t{uuid.uuid4().hex[:8]}"
     zport, mport = free_port(), free_udp_base(1)
-    args = common(swarm, f'mavlink.sim_autopilot="{autopilot}"')
+    # PX4 also takes off (the adapter waits for the height before the robot goes live).
+    takeoff = 1.0 if autopilot == "px4" else 0.0
+    args = common(swarm, f'mavlink.sim_autopilot="{autopilot}"', f"mavlink.takeoff_alt_m={takeoff}")
     out = tmp_path / "run"
     sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", "--mavlink", str(mport), "--out", str(out),
                  *args, *loopback_args(zport, listen=True)], tmp_path / "sim.log")
@@ -79,6 +81,7 @@ def test_adapter_sets_mode_arms_and_streams_velocity_setpoints_the_vehicle_flies
         assert v["custom_mode"] == 4  # ArduCopter GUIDED
     # The commands the adapter sent: stream intervals, the mode, arming.
     assert {"511", "176", "400"} <= set(v["commands"])
+    assert ("22" in v["commands"]) == (takeoff > 0) and v["alt_m"] == takeoff
     # The stream as the vehicle received it: >= 10 Hz (configured 20), no gap a PX4 would time out on.
     assert v["setpoint_rate_hz"] >= 15.0, v
     assert v["setpoint_max_gap_s"] < 0.25, v
