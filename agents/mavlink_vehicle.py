@@ -383,15 +383,9 @@ class MavlinkVehicle:
         with self._lock:
             reason = hold_reason(FailsafeInputs(
                 now, self.last_heartbeat, self.mc.link_timeout_s, now - self._pose_wall, self.mc.telemetry_timeout_s,
-                None if self._latest_stamp is None else self._latest_stamp / 1000.0,
-                None if self._command_stamp_ms is None else self._command_stamp_ms / 1000.0,
-                self.mc.stall_s, self._peers_stale,
+                self._command_age(now), self.mc.stall_s, self._peers_stale,
             ))
-            if self.mc.tick_clock == "wall" and reason is not None and reason.startswith("control loop"):
-                reason = None  # wall ticks: a stall is judged on wall time below
             command = self._command
-        if reason is None and self.mc.tick_clock == "wall" and now - self._last_command_wall > self.mc.stall_s:
-            reason = "control loop stalled"
         if reason is not None and reason.startswith("link lost") and self.link_up:
             self.link_up = False
             self.stats.link_losses += 1
@@ -409,6 +403,16 @@ class MavlinkVehicle:
             sp = command if reason is None and command is not None else hold_setpoint(self.mc.yaw_rate)
             self._send_setpoint(sp, self._command_stamp_ms or 0)
             self._next_setpoint = now + period
+
+    def _command_age(self, now: float) -> float | None:
+        """The last command's age [s] in the clock ticks come from (None: no command yet)."""
+        if self._command is None:
+            return None
+        if self.mc.tick_clock == "wall":
+            return now - self._last_command_wall
+        if self._command_stamp_ms is None or self._latest_stamp is None:
+            return 0.0
+        return (self._latest_stamp - self._command_stamp_ms) / 1000.0
 
     def _reconcile(self, now: float) -> None:
         """Ask again, at most once a second, for the mode and arming the config wants."""

@@ -247,7 +247,8 @@ class VehicleLogic:
         """Vehicle-side numbers for summary.json."""
         st = self.stats
         return {
-            "system_id": self.system_id, "armed": self.armed, "alt_m": self.alt_m, "guided": self.guided, "custom_mode": self.custom_mode,
+            "system_id": self.system_id, "armed": self.armed, "alt_m": self.alt_m, "guided": self.guided,
+            "custom_mode": self.custom_mode,
             "setpoints_received": st.received, "setpoints_accepted": st.accepted, "setpoints_refused": st.refused,
             "setpoints_invalid": st.invalid, "setpoint_timeouts": st.timeouts, "setpoint_rate_hz": st.rate_hz(),
             "setpoint_max_gap_s": st.max_gap_s(), "type_masks": sorted(st.type_masks), "frames": sorted(st.frames),

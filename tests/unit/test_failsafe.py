@@ -9,8 +9,7 @@ from agents.failsafe import FailsafeInputs, hold_reason
 
 def inputs(**kw) -> FailsafeInputs:
     base = dict(now_s=100.0, last_heartbeat_s=99.5, link_timeout_s=3.0, telemetry_age_s=0.05,
-                telemetry_timeout_s=1.5, telemetry_time_s=20.0, command_time_s=19.9, stall_s=0.5,
-                peers_stale=False)
+                telemetry_timeout_s=1.5, command_age_s=0.1, stall_s=0.5, peers_stale=False)
     base.update(kw)
     return FailsafeInputs(**base)
 
@@ -29,13 +28,12 @@ def test_telemetry_that_stops_holds_even_with_heartbeats():
 
 
 def test_nothing_commanded_yet_holds():
-    assert hold_reason(inputs(command_time_s=None)) == "no command yet"
+    assert hold_reason(inputs(command_age_s=None)) == "no command yet"
 
 
-def test_a_command_behind_the_vehicle_clock_is_a_stall_but_a_paused_clock_is_not():
-    assert hold_reason(inputs(telemetry_time_s=20.6)).startswith("control loop stalled")
-    # Lockstep: the sim waits (vehicle time stands still) however long the wall clock runs.
-    assert hold_reason(inputs(telemetry_time_s=19.9, now_s=100.0)) is None
+def test_an_old_command_is_a_stall():
+    assert hold_reason(inputs(command_age_s=0.6)).startswith("control loop stalled")
+    assert hold_reason(inputs(command_age_s=0.4)) is None
 
 
 def test_stale_neighbours_hold():
@@ -43,5 +41,5 @@ def test_stale_neighbours_hold():
 
 
 def test_link_loss_is_reported_first():
-    f = inputs(last_heartbeat_s=0.0, command_time_s=None, peers_stale=True)
+    f = inputs(last_heartbeat_s=0.0, command_age_s=None, peers_stale=True)
     assert hold_reason(f).startswith("link lost")
