@@ -271,3 +271,30 @@ def test_an_agent_whose_vehicle_never_answers_exits_with_a_clear_error(tmp_path)
     assert "no HEARTBEAT from an autopilot on udpout:127.0.0.1" in done.stderr and "within 2 s" in done.stderr
     bad = subprocess.run([*args[:7], "mavlink", *args[8:]], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert bad.returncode == 2 and "expected 'sim' or 'mavlink:<connection>'" in bad.stderr
+
+
+@pytest.mark.parametrize("link", ["udpin", "tcp"])
+def test_the_adapter_flies_through_mavproxy_over_udpin_and_tcp(tmp_path, link):
+    import sys
+    from pathlib import Path
+
+    swarm = f"t{uuid.uuid4().hex[:8]}"
+    zport, mport = free_port(), free_udp_base(1)
+    aport = free_udp_base(1) if link == "udpin" else free_port()
+    out_arg = f"--out=udpout:127.0.0.1:{aport}" if link == "udpin" else f"--out=tcpin:127.0.0.1:{aport}"
+    args = common(swarm)
+    out = tmp_path / "run"
+    sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", "--mavlink", str(mport), "--out", str(out),
+                 *args, *loopback_args(zport, listen=True)], tmp_path / "sim.log")
+    mavproxy = Path(sys.executable).parent / "mavproxy.py"
+    proxy = spawn([str(mavproxy), f"--master=udpout:127.0.0.1:{mport}", out_arg, "--daemon", "--non-interactive",
+                   f"--state-basedir={tmp_path}", f"--logfile={tmp_path / 'mav.tlog'}"], tmp_path / "mavproxy.log")
+    agent = spawn(["-m", "realm_swarm.cli", "agent", "--id", "0", "--vehicle", f"mavlink:{link}:127.0.0.1:{aport}",
+                   *args, *loopback_args(zport, listen=False)], tmp_path / "agent.log")
+    with running(agent, proxy, sim):
+        wait_for(lambda: "vehicle ready" in text(tmp_path / "agent.log"), 90, "the vehicle to be set up via MAVProxy")
+        wait_for(lambda: moved(out, 1.0), 60, "the robot to move 1 m")
+        assert stop(sim) == 130
+    v = json.loads((out / "summary.json").read_text())["mavlink_vehicles"]["0"]
+    assert v["armed"] and v["guided"] and v["setpoints_accepted"] > 10 and v["setpoints_invalid"] == 0
+    assert v["setpoint_rate_hz"] >= 10.0
