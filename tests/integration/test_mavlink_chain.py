@@ -69,3 +69,57 @@ def test_odometry_and_scan_reach_the_agent_unchanged_and_commands_come_back_in_t
         stop.set()
         vehicle.close()
         fleet.close()
+
+
+def test_the_fleet_answers_message_requests_and_interval_changes():
+    import time
+
+    from realm_swarm.mavlink_link import connect, mavlink
+
+    M = mavlink
+    cfg = load_config(None, ["robots.count=1", "robots.starts=[[3.0, 4.0]]"])
+    sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
+    base = free_udp_base(1)
+    fleet = MavlinkFleet(cfg, base)
+    fleet.start()
+    gcs = connect(f"udpout:127.0.0.1:{base}", 200, 190)
+    try:
+        fleet.on_tick(sim.sense(), sim.lidar.angles, sim.lidar.max_range_m)
+        got: list = []
+
+        def pump() -> None:
+            while (m := gcs.recv_match(blocking=False)) is not None:
+                got.append((time.monotonic(), m))
+
+        def ask(command: int, *params: float):
+            got.clear()
+            gcs.mav.command_long_send(1, 1, command, 0, *params, *([0.0] * (7 - len(params))))
+            wait_for(lambda: (pump() or True) and any(m.get_type() == "COMMAND_ACK" for _, m in got), 5, "an ack")
+            return next(m for _, m in got if m.get_type() == "COMMAND_ACK")
+
+        gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # tells the vehicle where we are
+        ack = ask(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and ack.target_system == 200
+        wait_for(lambda: (pump() or True) and any(m.get_type() == "AUTOPILOT_VERSION" for _, m in got), 5,
+                 "AUTOPILOT_VERSION")
+        version = next(m for _, m in got if m.get_type() == "AUTOPILOT_VERSION")
+        assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        assert ask(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1).result == M.MAV_RESULT_ACCEPTED
+        assert ask(M.MAV_CMD_REQUEST_MESSAGE, 9999).result == M.MAV_RESULT_UNSUPPORTED
+        assert ask(M.MAV_CMD_DO_SET_SERVO, 1, 1500).result == M.MAV_RESULT_UNSUPPORTED
+        # ATTITUDE at 50 Hz, then off.
+        assert ask(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 20_000).result == M.MAV_RESULT_ACCEPTED
+        got.clear()
+        start = time.monotonic()
+        wait_for(lambda: (pump() or True) and time.monotonic() - start > 1.0, 5, "a second of telemetry")
+        rate = sum(1 for _, m in got if m.get_type() == "ATTITUDE") / (time.monotonic() - start)
+        assert 35.0 < rate < 65.0, rate
+        assert ask(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1).result == M.MAV_RESULT_ACCEPTED
+        got.clear()
+        start = time.monotonic()
+        wait_for(lambda: (pump() or True) and time.monotonic() - start > 0.5, 5, "half a second of telemetry")
+        kinds = {m.get_type() for _, m in got}
+        assert "ATTITUDE" not in kinds and "LOCAL_POSITION_NED" in kinds
+    finally:
+        gcs.close()
+        fleet.close()
