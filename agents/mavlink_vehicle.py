@@ -132,7 +132,6 @@ class MavlinkVehicle:
         """MAV_RESULT of each SET_MESSAGE_INTERVAL answered."""
         self._stamp_for_tick: dict[int, int] = {}
         """Vehicle time_boot_ms of the telemetry each tick was made from (setpoints carry it)."""
-        self._latest_stamp: int | None = None
         self._last_command_wall = -math.inf
         self._z_ned: float | None = None
         self._pose_wall = math.inf
@@ -267,6 +266,8 @@ class MavlinkVehicle:
             if msg.type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER) or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
                 return
             if self.target is None:
+                if self.mc.target_system and src[0] != self.mc.target_system:
+                    return
                 self.target = src
                 self.personality = personality_of(msg.autopilot)
                 self._request_streams()
@@ -362,7 +363,6 @@ class MavlinkVehicle:
         self.stats.ticks += 1
         with self._lock:
             self._stamp_for_tick[tick] = stamp
-            self._latest_stamp = stamp
             for old in [k for k in self._stamp_for_tick if k < tick - 50]:
                 del self._stamp_for_tick[old]
         self.inject(Inbound(keys.robot(s, self.robot_id, "odom"), odom_bytes))
@@ -410,9 +410,12 @@ class MavlinkVehicle:
             return None
         if self.mc.tick_clock == "wall":
             return now - self._last_command_wall
-        if self._command_stamp_ms is None or self._latest_stamp is None:
+        if self._command_stamp_ms is None or self._pose is None:
             return 0.0
-        return (self._latest_stamp - self._command_stamp_ms) / 1000.0
+        age = (self._pose[0] - self._command_stamp_ms) / 1000.0
+        # Vehicle time going backwards (an autopilot reboot): its ticks stop until the clock
+        # catches up, so the last command must not be flown meanwhile.
+        return math.inf if age < 0 else age
 
     def _reconcile(self, now: float) -> None:
         """Ask again, at most once a second, for the mode and arming the config wants."""

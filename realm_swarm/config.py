@@ -304,6 +304,8 @@ class MavlinkConfig:
     (north = world +y); empty = every origin at the world origin (the simulated fleet)."""
     source_system: int = 255
     """Adapter: MAVLink system id the adapter sends as (component 191, onboard computer)."""
+    target_system: int = 0
+    """Adapter: the vehicle's system id; 0 = the first autopilot heard (one vehicle per connection)."""
     sim_autopilot: Literal["ardupilot", "px4"] = "ardupilot"
     """Simulated fleet: ArduPilot-copter (GUIDED, custom_mode 4) or PX4 (OFFBOARD) semantics."""
     sim_setpoint_timeout_s: float = 1.0
@@ -330,6 +332,8 @@ class MavlinkConfig:
             raise ConfigError("mavlink.origins: expected [x, y] pairs")
         if not 1 <= self.source_system <= 255:
             raise ConfigError(f"mavlink.source_system: must be in [1, 255], got {self.source_system}")
+        if not 0 <= self.target_system <= 255:
+            raise ConfigError(f"mavlink.target_system: must be in [0, 255], got {self.target_system}")
         sectors = 360.0 / self.sim_obstacle_increment_deg
         if abs(sectors - round(sectors)) > 1e-9 or not 8 <= round(sectors) <= 3600:
             raise ConfigError(f"mavlink.sim_obstacle_increment_deg: must divide 360 into 8..3600 sectors, "

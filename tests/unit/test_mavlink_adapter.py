@@ -160,6 +160,31 @@ def test_a_lockstep_pause_is_not_a_stall_and_stale_neighbours_hold():
     assert v.hold.startswith("telemetry stopped")
 
 
+def test_vehicle_time_going_backwards_holds():
+    v, clock, _ = make()
+    v._handle(heartbeat(4, armed=True))
+    for m in telemetry(90001, 0.0, 0.0, 0.0):
+        v._handle(m)
+    v.command(CmdVel(1, 900, 0.1, 0.0), peers_stale=False)
+    v._periodic(clock(), 0.05)
+    assert v.hold is None
+    for m in telemetry(2001, 0.0, 0.0, 0.0):  # the autopilot rebooted
+        v._handle(m)
+    clock.t += 0.05
+    v._periodic(clock(), 0.05)
+    assert v.hold is not None and v.hold.startswith("control loop stalled")
+
+
+def test_target_system_picks_one_vehicle_on_a_shared_link():
+    v, _, _ = make("mavlink.target_system=3")
+    v._handle(heartbeat(4, armed=True))  # system 1: not ours
+    assert v.target is None
+    other = M.MAVLink(None, srcSystem=3, srcComponent=1)
+    hb = other.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 0)
+    v._handle(M.MAVLink(None).parse_buffer(hb.pack(other))[0])
+    assert v.target == (3, 1) and v.personality.name == "px4"
+
+
 def test_nan_or_garbage_telemetry_is_counted_not_fatal():
     v, _, inbox = make()
     v._handle(heartbeat(4, armed=True))
