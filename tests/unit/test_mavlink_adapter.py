@@ -195,3 +195,31 @@ def test_nan_or_garbage_telemetry_is_counted_not_fatal():
     v.conn.recv_msg = iter([nan_pose, *bad_data, None]).__next__
     v._receive()
     assert v.stats.invalid_messages == 1 + len(bad_data) and inbox == []
+
+
+def test_wall_clock_ticks_for_a_team_of_real_vehicles():
+    cfg = load_config(None, ["robots.count=2", 'run.swarm="unit"', 'mavlink.tick_clock="wall"'])
+    clock = Clock()
+    wall = [1_700_000_000.05]
+    inbox: list[Inbound] = []
+    v = MavlinkVehicle(cfg, 0, "udpout:127.0.0.1:1", inbox.append, clock=clock, wall=lambda: wall[0])
+    v.conn = RecordingLink()
+    v._handle(heartbeat(4, armed=True))
+    for m in telemetry(123456, 1.0, 2.0, 0.0):  # the vehicle's own boot time does not matter
+        v._handle(m)
+    assert inbox == []  # wall ticks come from the I/O loop, not from the telemetry
+    wall[0] += 0.1
+    v._periodic(clock(), 0.05)
+    odom = Odom.from_bytes(inbox[0].payload)
+    assert odom.tick == 17_000_000_001 and (odom.x_m, odom.y_m) == (2.0, 1.0)
+    v._periodic(clock(), 0.05)
+    assert len(inbox) == 2  # one tick per wall period
+    v.command(CmdVel(0, odom.tick, 0.2, 0.0), peers_stale=False)
+    v._periodic(clock(), 0.05)
+    assert v.hold is None
+    clock.t += 0.6  # > stall_s without a new command from the node (the pose stays fresh)
+    v._handle(heartbeat(4, armed=True))
+    for m in telemetry(124056, 1.0, 2.0, 0.0):
+        v._handle(m)
+    v._periodic(clock(), 0.05)
+    assert v.hold is not None and v.hold.startswith("control loop stalled")
