@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint bench demo docs-picture clean
+.PHONY: test lint bench demo demo-mavlink docs-picture clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,6 +31,9 @@ demo: $(STAMP)
 docs-picture: $(STAMP)
 	test -f runs/demo/metrics.jsonl || $(MAKE) demo
 	$(BIN)/realm plot runs/demo --picture docs/demo-map.png
+# The same demo with every robot flying a simulated MAVLink vehicle (UDP 14560..14563).
+demo-mavlink: $(STAMP)
+	$(BIN)/realm launch configs/demo.toml --lockstep --mavlink 14560 --out runs/demo-mavlink
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

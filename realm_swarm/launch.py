@@ -84,12 +84,15 @@ def main(
     record: bool = True,
     plots: bool = True,
     progress: Progress | None = None,
+    mavlink_port: int | None = None,
 ) -> int:
     """Run the scenario; returns the sim's exit code (non-zero when the run failed).
 
     ``record``: a separate ``realm viz`` process writes ``recording.rrd`` (it subscribes
     before the sim starts; the sim connects to it, so no tick is missed). ``plots``: the
     PNGs of ``realm plot`` are written to ``out/plots`` at the end.
+    ``mavlink_port``: the sim exposes robot i as a MAVLink vehicle on UDP 127.0.0.1:port+i and
+    every robot process flies it (``--vehicle mavlink:udpout:127.0.0.1:port+i``).
     """
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -135,9 +138,14 @@ def main(
     mode = ["--lockstep"] if lockstep else []
     agent_mode = ["--set", "run.lockstep=true"] if lockstep else []
     wait = ["--set", "run.wait_for_team=true"]
-    sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, *wait, "--out", str(out), *sim_net])
+    fleet = ["--mavlink", str(mavlink_port)] if mavlink_port is not None else []
+
+    def vehicle(i: int) -> list[str]:
+        return [] if mavlink_port is None else ["--vehicle", f"mavlink:udpout:127.0.0.1:{mavlink_port + i}"]
+
+    sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, *wait, *fleet, "--out", str(out), *sim_net])
     agents = {
-        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_mode, *agent_net])
+        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_mode, *vehicle(i), *agent_net])
         for i in range(cfg.robots.count)
     }
     log.info("launched sim (pid %d) and %d robots; run directory %s", sim.pid, len(agents), out)

@@ -369,6 +369,12 @@ class Telemetry:
     """Exploration: ``off``, ``exploring`` or ``done`` (the robot's map has no reachable frontier)."""
     goals_unreachable: int = 0
     """Goals dropped because the map shows them walled off."""
+    failsafe_holds: int = 0
+    """MAVLink vehicle: times so far the adapter switched to holding (link lost, stall, stale data)."""
+    link_losses: int = 0
+    """MAVLink vehicle: times so far the vehicle's HEARTBEAT stopped for ``mavlink.link_timeout_s``."""
+    holding: bool = False
+    """MAVLink vehicle: the adapter is holding (zero velocity) instead of flying the command."""
 
     def to_bytes(self) -> bytes:
         """Encode."""
@@ -419,6 +425,10 @@ class Telemetry:
             get_int(k, d, "guard_cuts", 0),
             _explore(k, d),
             get_int(k, d, "goals_unreachable", 0, 1_000_000),
+            # Added with the MAVLink adapter: optional, so older senders still decode.
+            get_int(k, d, "failsafe_holds", 0) if "failsafe_holds" in d else 0,
+            get_int(k, d, "link_losses", 0) if "link_losses" in d else 0,
+            get_bool(k, d, "holding") if "holding" in d else False,
         )
 
 

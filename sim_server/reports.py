@@ -37,6 +37,8 @@ class AgentReports:
         self.invalid: dict[int, int] = {}
         self.explore: dict[int, str] = {}
         self.unreachable: dict[int, int] = {}
+        self.failsafe: dict[int, tuple[int, int]] = {}
+        """MAVLink robots: (failsafe holds, link losses) so far."""
 
     def add(self, tel: Telemetry) -> None:
         """Store one robot's telemetry."""
@@ -49,6 +51,7 @@ class AgentReports:
         self.invalid[tel.robot_id] = tel.invalid_messages
         self.explore[tel.robot_id] = tel.explore
         self.unreachable[tel.robot_id] = tel.goals_unreachable
+        self.failsafe[tel.robot_id] = (tel.failsafe_holds, tel.link_losses)
 
     def all_goals_done(self, robots: int) -> bool:
         """Every robot has reported and has nothing left: goals (it had some) or exploration (done)."""
@@ -134,4 +137,6 @@ class AgentReports:
             "guard_cuts": sum(self.guard_cuts.values()),
             "exploration": self.explore_status(),
             "goals_unreachable": sum(self.unreachable.values()),
+            "failsafe_holds": sum(h for h, _ in self.failsafe.values()),
+            "link_losses": sum(n for _, n in self.failsafe.values()),
         }
