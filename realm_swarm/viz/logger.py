@@ -3,9 +3,12 @@
 ``SwarmLogger`` never touches the network: a subscriber (``realm_swarm.viz.subscriber``)
 hands it decoded ``TruthMsg``, ``State`` and ``Telemetry`` with the wall time of receipt.
 Truth and states are logged as they come; each tick's edges and agent-side series are
-logged once the tick is complete: when a truth two ticks later has arrived (telemetry of a
-tick may trail its truth in real time), telemetry five ticks later (no sim: real robots;
-the edges then join the robots' own poses), or at ``flush``. Each robot's target is its
+logged once the tick is complete: its truth (if a sim is heard) and the telemetry of every
+robot whose liveliness token is up are in. A tick still short of some robot goes out anyway
+when a truth ten ticks later has arrived, telemetry five ticks later (no sim: real robots;
+the edges then join the robots' own poses), or at ``flush``: messages of different
+publishers reach the recorder in no fixed order (a robot's telemetry can trail the sim's
+next truths, even in lockstep). Each robot's target is its
 own record in its state's team table (logged when it changes); the robots' map deltas
 feed a ``TeamMap`` whose fused map is logged every ``MAP_EVERY_S`` of sim time.
 
@@ -51,8 +54,8 @@ BLACK = packed(0, 0, 0)
 _ROBOT_COLOURS = [packed(int(c[0]), int(c[1]), int(c[2])) for c in PALETTE]
 TRAIL_EVERY = 10
 """Log a robot's trail (up to 256 points) every this many ticks, not every tick."""
-TICKS_HELD = 2
-"""A tick's agent side is logged when a truth this many ticks later has arrived..."""
+TICKS_HELD = 10
+"""A tick short of some robot's telemetry is logged when a truth this many ticks later has arrived..."""
 TELEMETRY_HELD = 5
 """...or telemetry this many ticks later (robots report a tick at slightly different times)."""
 
@@ -135,10 +138,13 @@ class SwarmLogger:
         self._last_truth = -1
         self._last_t_s = 0.0
         self._last_state: dict[int, int] = {}
+        self._last_tel: dict[int, int] = {}
         self._styled: set[int] = set()
         self._poses: dict[int, tuple[float, float]] = {}
         """Latest state position [m; world] per robot (edges when no truth is heard)."""
         self._newest_tel = -1
+        self._alive: set[int] = set()
+        """Robots whose liveliness token is up: the telemetry a complete tick has."""
         self._now = (-1, 0.0, 0.0)
         """Newest (tick, sim time [s], wall time [s]) of a truth or state: the team map's time."""
         self._targets: dict[int, tuple[float, float]] = {}
@@ -258,6 +264,7 @@ class SwarmLogger:
         slot.truth, slot.wall_s = msg, wall_s
         for old in sorted(k for k in self._ticks if k <= msg.tick - TICKS_HELD):
             self._flush_tick(old)
+        self._flush_complete()
 
     def on_state(self, st: State, wall_s: float) -> None:
         """One robot's state: pose, heading, region (back-flipped hull) and trail."""
@@ -293,10 +300,12 @@ class SwarmLogger:
 
     def on_telemetry(self, tel: Telemetry, wall_s: float) -> None:
         """One robot's telemetry; held until its tick is complete."""
-        slot = self._ticks.get(tel.tick)
-        if slot is not None and tel.robot_id in slot.tels:
+        # A robot's reports come in tick order: an older or equal tick is a second answer to a tick
+        # (kept or logged already), whether or not the tick is still held.
+        if tel.tick <= self._last_tel.get(tel.robot_id, -1):
             self.counts.repeats += 1
             return
+        self._last_tel[tel.robot_id] = tel.tick
         self.counts.telemetry += 1
         if tel.tick <= self._last_flushed:
             self._log_robot_series(tel, wall_s)  # its tick's edges are out already
@@ -307,6 +316,7 @@ class SwarmLogger:
             # No truth (real robots, or a sim not heard): telemetry alone moves the ticks on.
             for old in sorted(k for k in self._ticks if k <= tel.tick - TELEMETRY_HELD):
                 self._flush_tick(old)
+        self._flush_complete()
 
     def on_map(self, delta: MapDelta, wall_s: float) -> None:
         """One robot's map delta into the team map (ignored without ``track_team_map``).
@@ -327,10 +337,15 @@ class SwarmLogger:
         self._at(max(self._last_truth, 0), self._last_t_s, wall_s)
         self.rec.log(entities.EVENTS, rr.TextLog(f"robot {robot_id} {'alive' if alive else 'gone'}",
                                                  level="INFO" if alive else "WARN"))
+        (self._alive.add if alive else self._alive.discard)(robot_id)
         if not alive:
             self.rec.log(entities.robot(robot_id), rr.Clear(recursive=True))
             self._poses.pop(robot_id, None)
             self._targets.pop(robot_id, None)
+            # A process that comes back under its id starts its own tick count afresh.
+            self._last_state.pop(robot_id, None)
+            self._last_tel.pop(robot_id, None)
+            self._flush_complete()  # ticks that waited for it
 
     def flush(self) -> None:
         """Log every held tick and the team map's news (call at the end)."""
@@ -341,6 +356,17 @@ class SwarmLogger:
             self.log_team_map(max(tick, 0), t_s, wall_s)
 
     # ---- bookkeeping ----------------------------------------------------------------------
+    def _complete(self, slot: _Tick) -> bool:
+        has_truth = slot.truth is not None or self._last_truth < 0
+        return bool(self._alive) and has_truth and self._alive <= slot.tels.keys()
+
+    def _flush_complete(self) -> None:
+        """Log the oldest held ticks while they are complete (ticks go out in order)."""
+        for tick in sorted(self._ticks):
+            if not self._complete(self._ticks[tick]):
+                return
+            self._flush_tick(tick)
+
     def _advance(self, tick: int, t_s: float, wall_s: float) -> None:
         if tick > self._now[0]:
             self._now = (tick, t_s, wall_s)

@@ -318,3 +318,34 @@ def test_map_deltas_are_decoded_only_with_a_grid_and_a_bad_one_is_counted(tmp_pa
     finally:
         bus.close()
         rec.disconnect()
+
+
+def test_a_robots_telemetry_trailing_the_next_truths_still_counts_for_its_tick(tmp_path):
+    def steps(lg: SwarmLogger) -> None:
+        for i in range(3):
+            lg.on_liveliness(i, True, 1.0)
+        lg.on_truth(truth(0, ()), 1.0)
+        for i in range(3):
+            lg.on_telemetry(tel(i, 0, {}), 1.0)
+        assert lg.counts.ticks_flushed == 1  # complete: out at once, no truth of a later tick needed
+        lg.on_telemetry(tel(0, 0, {}), 1.2)  # a second answer to tick 0 (after its tick went out): skipped
+        assert lg.counts.repeats == 1
+        for k in range(1, 5):  # robot 0's reports reach the recorder late (by another route than the sim's)
+            lg.on_truth(truth(k, ()), 1.0 + k)
+            for i in (1, 2):
+                lg.on_telemetry(tel(i, k, {}), 1.0 + k)
+        assert lg.counts.ticks_flushed == 1  # tick 1 waits for robot 0 (and holds the ticks after it)
+        lg.on_telemetry(tel(0, 1, {}), 5.5)  # robot 0's report of tick 1, three truths late
+        assert lg.counts.ticks_flushed == 2
+        for k in range(2, 5):
+            lg.on_telemetry(tel(0, k, {}), 5.5)
+        assert lg.counts.ticks_flushed == 5
+        lg.on_truth(truth(5, ()), 6.0)
+        for i in (0, 1):
+            lg.on_telemetry(tel(i, 5, {}), 6.0)
+        lg.on_liveliness(2, False, 6.1)  # robot 2 is gone: tick 5 is complete without it
+        assert lg.counts.ticks_flushed == 6
+
+    rows, _ = record(tmp_path, steps)
+    assert [v[0] for v in rows["/plots/leader"]["Scalars:scalars"]] == [0.0] * 6  # robot 0 leads every tick
+    assert rows["/plots/lambda2/est/0"]["tick"] == [0, 1, 2, 3, 4, 5]
