@@ -77,6 +77,8 @@ class AgentRunner:
         self.sim_lockstep = False
         """The sim's clock says it runs in lockstep (then waits are not bounded by the tick)."""
         self.queries: queue.SimpleQueue[_Query] = queue.SimpleQueue()
+        self._answered: tuple[int, bytes | None, bytes] | None = None
+        """(tick, cmd_vel, telemetry) last sent: a lockstep resend of that tick's scan gets them again."""
         s = self.swarm
         own = [] if vehicle is not None else [keys.robot(s, self.me, "scan"), keys.robot(s, self.me, "odom")]
         for key in (*own, keys.robot(s, self.me, "goal"), keys.sim(s, "links"), keys.sim(s, "clock"),
@@ -290,8 +292,10 @@ class AgentRunner:
 
     def _send_command(self, cmd: CmdVel, tel: Telemetry, compute_s: float) -> None:
         """cmd_vel (or the vehicle's setpoint), then the telemetry that explains it (with the tick's compute time)."""
+        cmd_bytes = None
         if self.vehicle is None:
-            self.bus.put(keys.robot(self.swarm, self.me, "cmd_vel"), cmd.to_bytes())
+            cmd_bytes = cmd.to_bytes()
+            self.bus.put(keys.robot(self.swarm, self.me, "cmd_vel"), cmd_bytes)
         else:
             self.vehicle.command(cmd, self._peers_stale())
         sent = sum(self.bus.sent_bytes.values())
@@ -300,7 +304,22 @@ class AgentRunner:
             v = self.vehicle
             tel = dataclasses.replace(tel, failsafe_holds=v.stats.holds, link_losses=v.stats.link_losses,
                                       holding=v.hold is not None)
-        self.bus.put(keys.robot(self.swarm, self.me, "telemetry"), tel.to_bytes())
+        tel_bytes = tel.to_bytes()
+        self.bus.put(keys.robot(self.swarm, self.me, "telemetry"), tel_bytes)
+        self._answered = (cmd.tick, cmd_bytes, tel_bytes)
+
+    def _answer_again(self, tick: int) -> None:
+        """A scan of a tick already run (a lockstep resend): the same answer again, node untouched.
+
+        The lockstep sim resends a tick's scan when our answer is late or lost; running the
+        tick twice stepped the estimator twice and sent a second, different telemetry (measured).
+        """
+        self.pending.scan = None
+        if self._answered is not None and self._answered[0] == tick:
+            _, cmd_bytes, tel_bytes = self._answered
+            if cmd_bytes is not None:
+                self.bus.put(keys.robot(self.swarm, self.me, "cmd_vel"), cmd_bytes)
+            self.bus.put(keys.robot(self.swarm, self.me, "telemetry"), tel_bytes)
 
     def _peers_stale(self) -> bool:
         """Teammates alive, one heard before, none heard within ``agent.stale_s`` (vehicle failsafe)."""
@@ -314,6 +333,9 @@ class AgentRunner:
             self.drain(0.1)
             scan, odom = self.pending.scan, self.pending.odom
             if scan is not None and odom is not None and odom.tick == scan.tick:
+                if self._answered is not None and scan.tick <= self._answered[0]:
+                    self._answer_again(scan.tick)
+                    continue
                 self.tick(stop)
 
 

@@ -328,6 +328,9 @@ class ExploreConfig:
     """A reached frontier target is held this long [s]."""
     min_frontier_cells: int = 4
     """Frontier clusters smaller than this are ignored."""
+    min_gain_cells: int = 24
+    """...and so are clusters with fewer unknown cells than this in a 9 x 9 window round any of their
+    cells (slivers behind wall corners that no pose sees into)."""
     separation_m: float = 3.0
     """A target this close to another robot's cheaper pick is taken."""
     gain_per_m: float = 0.5
@@ -342,6 +345,8 @@ class ExploreConfig:
         _positive("explore.hold_s", self.hold_s, allow_zero=True)
         if not 1 <= self.min_frontier_cells <= 10000:
             raise ConfigError(f"explore.min_frontier_cells: must be in [1, 10000], got {self.min_frontier_cells}")
+        if not 0 <= self.min_gain_cells <= 81:
+            raise ConfigError(f"explore.min_gain_cells: must be in [0, 81], got {self.min_gain_cells}")
         _positive("explore.separation_m", self.separation_m, allow_zero=True)
         _positive("explore.gain_per_m", self.gain_per_m, allow_zero=True)
         _positive("explore.gain_cap_m", self.gain_cap_m)

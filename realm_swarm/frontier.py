@@ -52,15 +52,27 @@ def frontier_mask(free: BoolArray, known: BoolArray, blocked: BoolArray) -> Bool
     return out
 
 
-def frontiers(spec: GridSpec, mask: BoolArray, distance_m: FloatArray, min_cells: int) -> list[Frontier]:
+GAIN_WINDOW = 9
+"""Cells per side of the window in which a frontier cell's unknown neighbours are counted."""
+
+
+def frontiers(spec: GridSpec, mask: BoolArray, distance_m: FloatArray, min_cells: int,
+              known: BoolArray | None = None, min_gain_cells: int = 0) -> list[Frontier]:
     """Clusters of ``mask`` with at least ``min_cells`` cells and a reachable cell.
 
     ``distance_m`` (rows, cols) is the path cost from the robot (inf: unreachable). A
-    cluster's target is its reachable cell nearest the cluster's centroid.
+    cluster's target is its reachable cell nearest the cluster's centroid. With ``known``,
+    a cluster counts only if one of its cells has at least ``min_gain_cells`` unknown cells
+    in the ``GAIN_WINDOW`` square around it: slivers of unknown behind a wall corner that
+    no pose can see into (measured: a score of them kept an explored office "unfinished")
+    are not worth a trip.
     """
     labels, count = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
     if count == 0:
         return []
+    gain = None
+    if known is not None and min_gain_cells > 0:
+        gain = ndimage.uniform_filter((~known).astype(np.float64), size=GAIN_WINDOW, mode="constant") * GAIN_WINDOW**2
     out = []
     objects = ndimage.find_objects(labels)
     for k, sl in enumerate(objects, start=1):
@@ -69,6 +81,8 @@ def frontiers(spec: GridSpec, mask: BoolArray, distance_m: FloatArray, min_cells
         sub = labels[sl] == k
         cells = np.argwhere(sub) + np.array([sl[0].start, sl[1].start])
         if cells.shape[0] < min_cells:
+            continue
+        if gain is not None and gain[cells[:, 0], cells[:, 1]].max() < min_gain_cells - 1e-6:
             continue
         d = distance_m[cells[:, 0], cells[:, 1]]
         ok = np.isfinite(d)

@@ -116,3 +116,17 @@ def test_election_is_the_nearest_to_its_target_and_the_leader_keeps_it_until_it_
     recs[0] = Record(0, 3, 0, 0, 0.1, HAS_TARGET | LEADS | HOLDING)
     assert elect(recs) == 1  # ...until it holds its target
     assert elect([Record(2, 1)]) == -1
+
+
+def test_frontier_slivers_behind_a_corner_carry_no_gain():
+    known = np.ones((SPEC.rows, SPEC.cols), bool)
+    known[10:12, 20:26] = False  # a 2-cell sliver of unknown (behind a wall corner)
+    known[40:, 40:] = False  # a big unknown room
+    free = known.copy()
+    blocked = np.zeros_like(known)
+    mask = frontier_mask(free, known, blocked)
+    dist = np.zeros(known.shape)
+    everything = frontiers(SPEC, mask, dist, min_cells=4)
+    worth = frontiers(SPEC, mask, dist, min_cells=4, known=known, min_gain_cells=24)
+    assert len(everything) == 2 and len(worth) == 1
+    assert worth[0].x_m > 7.0 and worth[0].y_m > 7.0
