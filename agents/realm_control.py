@@ -45,6 +45,14 @@ CLOSE_UP_M = 0.3
 """A pulled follower closes up on its parent to this gap between the two robots' discs [m]."""
 
 
+PARENT_SLACK_M = 1.0
+"""Range slack [m] of the edge to the current parent in the tree (hysteresis)."""
+VIEW_RING_M = 0.15
+"""Radius [m] of the ring of points whose visibility to the tree neighbours a step must keep."""
+_RING = np.vstack(([0.0, 0.0], VIEW_RING_M * np.column_stack((np.cos(np.arange(8) * np.pi / 4),
+                                                             np.sin(np.arange(8) * np.pi / 4)))))
+
+
 class RealmControl:
     """The realm controller's state and step for ``node``."""
 
@@ -63,6 +71,8 @@ class RealmControl:
         self.pull = -1
         """The child whose edge cut this robot's last step (told to close up), -1: none."""
         self._last_parent: State | None = None
+        self.lost_ticks = 0
+        """Ticks in a row without a route to the leader."""
         self._slide_sides: dict[int, float] = {}
 
     def command(self, u_c: FloatArray, trusted: bool) -> tuple[FloatArray, FloatArray]:
@@ -76,8 +86,14 @@ class RealmControl:
         self._update_tree()
         if not self.node.started or self.node.position is None:
             return zero, zero
-        if self.node.leader == -1 and self.node.leader_known:
-            # Nobody has a target: there is no tree, so no edge is guarded. Hold still.
+        if self.node.leader == -1 and self.node.leader_known and (self.node.fresh_peers() or self._last_parent is None):
+            # Nobody has a target: there is no tree, so no edge is guarded. Hold still (a robot
+            # that hears nobody at all is cut off instead: it goes back to its last parent).
+            return zero, zero
+        if 0 < self.lost_ticks <= 2 * len(self.node.alive) + 5 and not self.node.navigating:
+            # A new leader re-roots the tree hop by hop: for a few ticks a robot finds no route
+            # (its old child is still its neighbours' parent). Moving then, unguarded, split the
+            # team (measured); the routes come back within a flooding period.
             return zero, zero
         a = self.node.cfg.agent
         p = self.node.position
@@ -105,6 +121,10 @@ class RealmControl:
         if a.guard:
             scale, why = guard_step(p, u * self.node.cfg.run.dt_s, kept, others, self.node.obstacles,
                                     self.node.cfg.robots.radius_m, self.guard)
+        if a.guard and scale > 0.0:
+            seen = self._seen_scale(p, u * self.node.cfg.run.dt_s, scale, peers)
+            if seen < scale:
+                scale, why = seen, why or "neighbour's view"
         self.last_guard = why if scale < 1.0 else ""
         self.pull = self._blocking_child(p, u * self.node.cfg.run.dt_s, peers) if scale < 1.0 else -1
         if scale < 1.0:
@@ -112,6 +132,34 @@ class RealmControl:
             log.debug("robot %d: step cut to %.3g (%s)", self.node.robot_id, scale, why)
         out: FloatArray = u * scale
         return out, u_n
+
+    def _seen_scale(self, p: FloatArray, step: FloatArray, scale: float, peers: dict[int, _Peer]) -> float:
+        """The largest of scale, scale/2, scale/4, scale/8, 0 at which no tree neighbour sees less of us.
+
+        The own-scan guard cannot see an obstacle that only the other end's scan hits (a door
+        jamb right next to the parent: the child's beams miss it; measured, the one LoS break
+        left in an office exploration). So the step must not shrink how much of the robot's
+        disc (centre and a ring at ``VIEW_RING_M``) lies in each tree neighbour's own visible
+        region, unless all of it stays there.
+        """
+        tree = [q for j, q in peers.items() if q.state.parent == self.node.robot_id or j == self.parent]
+        if not tree:
+            return scale
+
+        def seen(at: FloatArray) -> list[int]:
+            pts = at + _RING
+            out = []
+            for q in tree:
+                body = (pts - np.array([q.state.x_m, q.state.y_m])) @ rot2(q.state.yaw_rad)
+                out.append(int(np.count_nonzero(np.atleast_1d(q.region.is_visible(body)))))
+            return out
+
+        now = seen(p)
+        for s in (scale, scale / 2, scale / 4, scale / 8):
+            after = seen(p + s * step)
+            if all(b >= min(a, _RING.shape[0]) for a, b in zip(now, after, strict=True)):
+                return s
+        return 0.0
 
     def _blocking_child(self, p: FloatArray, step: FloatArray, peers: dict[int, _Peer]) -> int:
         """The child whose edge the full step would break (the nearest such), -1 if none."""
@@ -133,6 +181,9 @@ class RealmControl:
         the segment to the neighbour's reported position, which is within the guard's keep
         range. This is the relation the guard maintains, so the tree is built on it (the
         HPR-based beta_ij is conservative: about 30% of true lines of sight read 0).
+        The current parent stays linked a little longer (``PARENT_SLACK_M`` of range, any
+        clearance at all): an edge the guard holds at the keep range flickered out of the tree,
+        and with it out of the guard, and the team came apart (measured).
         """
         if self.node.position is None:
             return {}
@@ -140,9 +191,10 @@ class RealmControl:
         for j, q in self.node.fresh_peers().items():
             other = np.array([q.state.x_m, q.state.y_m])
             d = float(np.linalg.norm(other - self.node.position))
-            if 0.0 < d <= self.guard.keep_range_m and segment_clearance(
-                self.node.obstacles, self.node.position, other
-            ) >= TREE_CLEARANCE_M:
+            keep, clear = self.guard.keep_range_m, TREE_CLEARANCE_M
+            if j == self.parent:
+                keep, clear = keep + PARENT_SLACK_M, 0.02
+            if 0.0 < d <= keep and segment_clearance(self.node.obstacles, self.node.position, other) >= clear:
                 out[j] = d
         return out
 
@@ -157,6 +209,7 @@ class RealmControl:
         is_leader = self.node.role == "leader" and self.node.goal is not None
         cost, parent, hops = choose_route(self.node.robot_id, is_leader, offers, len(self.node.alive))
         self.hops, self.route_cost = hops, cost
+        self.lost_ticks = self.lost_ticks + 1 if hops < 0 else 0
         if parent != self.parent:
             self.trail_ptr = -1  # a new parent's trail: start from its oldest point
             if parent == -1 and self.parent in peers:
