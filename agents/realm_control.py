@@ -181,9 +181,10 @@ class RealmControl:
         the segment to the neighbour's reported position, which is within the guard's keep
         range. This is the relation the guard maintains, so the tree is built on it (the
         HPR-based beta_ij is conservative: about 30% of true lines of sight read 0).
-        The current parent stays linked a little longer (``PARENT_SLACK_M`` of range, any
-        clearance at all): an edge the guard holds at the keep range flickered out of the tree,
-        and with it out of the guard, and the team came apart (measured).
+        Current tree neighbours (the parent, and children: either may become the other when
+        a new leader re-roots the tree) stay linked a little longer (``PARENT_SLACK_M`` of
+        range, any clearance at all): an edge the guard holds at the keep range flickered out
+        of the tree, and with it out of the guard, and the team came apart (measured).
         """
         if self.node.position is None:
             return {}
@@ -192,7 +193,7 @@ class RealmControl:
             other = np.array([q.state.x_m, q.state.y_m])
             d = float(np.linalg.norm(other - self.node.position))
             keep, clear = self.guard.keep_range_m, TREE_CLEARANCE_M
-            if j == self.parent:
+            if j == self.parent or q.state.parent == self.node.robot_id:
                 keep, clear = keep + PARENT_SLACK_M, 0.02
             if 0.0 < d <= keep and segment_clearance(self.node.obstacles, self.node.position, other) >= clear:
                 out[j] = d
@@ -213,7 +214,7 @@ class RealmControl:
         if parent != self.parent:
             self.trail_ptr = -1  # a new parent's trail: start from its oldest point
             if parent == -1 and self.parent in peers:
-                log.info("robot %d: lost its parent %d; retracing its trail", self.node.robot_id, self.parent)
+                log.info("robot %d: lost its route through parent %d", self.node.robot_id, self.parent)
             self.parent = parent
         if self.parent in peers:
             self._last_parent = peers[self.parent].state
