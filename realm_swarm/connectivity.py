@@ -121,5 +121,7 @@ def combine_command(u_c: Any, u_n: Any, k_c: float, k_n: float, u_max: float) ->
     limit = positive_scalar("u_max", u_max)
     norm = float(np.linalg.norm(u))
     if norm > limit:
-        u = u * (limit / norm)
+        # A hair under the limit: limit / norm rounded up would leave |u| one ulp above U_max,
+        # which the sim counts as a clipped (too fast) command (measured: 201 in one demo).
+        u = u * (limit / norm * (1.0 - 1e-12))
     return u

@@ -124,3 +124,10 @@ def test_combined_command_is_clipped_to_u_max_keeping_direction():
     np.testing.assert_allclose(small, [0.1, 0.1])
     with pytest.raises(ValueError, match="u_n"):
         combine_command(np.zeros(2), np.array([np.nan, 0.0]), 1.0, 1.0, 0.5)
+
+
+def test_combined_command_never_exceeds_u_max_even_by_rounding():
+    rng = np.random.default_rng(0)
+    for _ in range(20000):
+        u = combine_command(rng.normal(size=2) * 5, rng.normal(size=2) * 5, 1.0, 1.0, 1.0)
+        assert np.hypot(*u) <= 1.0  # strictly what the sim checks (it counted 201 one-ulp overshoots)
