@@ -25,7 +25,7 @@ import zenoh
 
 from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
 from agents.node import AgentNode
-from realm_swarm import keys
+from realm_swarm import keys, mapping, planner
 from realm_swarm.config import Config
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan
 from realm_swarm.robot_messages import Est, Goal, MapDelta, State, Telemetry
@@ -360,6 +360,10 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
         rejected = node.queue_scenario_goals()
         if rejected:
             raise ValueError(f"scenario goal rejected: {rejected[0]}")
+        if node.map is not None:
+            # Before the robot declares itself alive: the sim's lockstep waits for live robots only.
+            mapping.warm_up()
+            planner.warm_up()
         bus = Bus(zenoh_config(cfg.zenoh))
         if vehicle_url is not None:
             vehicle = MavlinkVehicle(cfg, robot_id, vehicle_url, bus.inbox.put)

@@ -289,3 +289,13 @@ class OccupancyMap:
         """(rows, cols) cells read as free or occupied."""
         out: BoolArray = (self.fused > OCCUPIED) | (self.fused < FREE)
         return out
+
+
+def warm_up() -> None:
+    """Compile the ray walk now (numba), not on the first scan.
+
+    Without a numba cache (a fresh checkout) the first call compiles for seconds: in a
+    lockstep run that was the first tick's answer, and the sim timed out on it (measured).
+    """
+    spec = GridSpec(0.0, 0.0, 1.0, CHUNK, CHUNK)
+    ray_cells(spec, np.array([1.5, 1.5]), np.array([[4.5, 2.5]]), np.array([True]))

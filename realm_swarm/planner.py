@@ -228,3 +228,10 @@ def waypoint(planner: GridPlanner, position: FloatArray, plan: Plan, lookahead_m
             return pick
     nxt: FloatArray = pts[min(1, pts.shape[0] - 1)]
     return nxt
+
+
+def warm_up() -> None:
+    """Compile the Dijkstra field and the descent now (numba), not on the first replan."""
+    blocked = np.zeros((3, 3), dtype=bool)
+    field = _dijkstra(np.ones((3, 3)), blocked, 0, 0)
+    _descend(field, 2, 2, 9)
