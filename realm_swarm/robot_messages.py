@@ -64,8 +64,12 @@ class State:
     """realm: the child whose edge stopped this robot's last step (it should close up), -1: none."""
 
     def team_records(self) -> list[Record]:
-        """The team table's records (validated on decode)."""
-        return parse_records(self.team, MAX_ROBOTS - 1)
+        """The team table's records (parsed once: on decode, or on first use)."""
+        cached = self.__dict__.get("_team")
+        if cached is None:
+            cached = parse_records(self.team, MAX_ROBOTS - 1)
+            object.__setattr__(self, "_team", cached)
+        return cached
 
     def trail_points(self) -> np.ndarray:
         """The trail as (K, 2) float64."""
@@ -100,6 +104,7 @@ class State:
         role = get_str(k, d, "role", 16)
         if role not in ("leader", "follower"):
             raise DecodeError(f"{k}.role: {role!r} is not 'leader' or 'follower'")
+        team, records = _team_table(k, d.get("team", b""))
         msg = cls(
             get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
             get_int(k, d, "tick", 0, MAX_TICK),
@@ -119,9 +124,10 @@ class State:
             get_int(k, d, "parent", -1, MAX_ROBOTS - 1),
             get_int(k, d, "trail_seq", 0, 2**62),
             _trail_bytes(k, d.get("trail")),
-            _team_bytes(k, d.get("team", b"")),
+            team,
             get_int(k, d, "pull", -1, MAX_ROBOTS - 1),
         )
+        object.__setattr__(msg, "_team", records)
         if msg.est is not None and msg.est.robot_id != msg.robot_id:
             raise DecodeError(f"{k}.est.robot_id: {msg.est.robot_id} in robot {msg.robot_id}'s state")
         msg.visible_region()
@@ -203,12 +209,13 @@ def _trail_bytes(k: str, raw: Any) -> bytes:
     return raw
 
 
-def _team_bytes(k: str, raw: Any) -> bytes:
+def _team_table(k: str, raw: Any) -> tuple[bytes, list[Record]]:
+    """The packed team table and its records (parsed once, here)."""
     try:
-        parse_records(raw, MAX_ROBOTS - 1)
+        records = parse_records(raw, MAX_ROBOTS - 1)
     except ValueError as exc:
         raise DecodeError(f"{k}.team: {exc}") from None
-    return bytes(raw)
+    return bytes(raw), records
 
 
 @dataclass(frozen=True)
