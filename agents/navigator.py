@@ -49,6 +49,8 @@ class Navigator:
         self.options = 0
         """Reachable frontier clusters at the last pick."""
         self.plan_ms = 0.0
+        self.grown_tick = -(2**62)
+        """Tick of the last replan (the cost field is grown from where the robot was then)."""
 
     def due(self, tick: int) -> bool:
         """Whether this tick replans."""
@@ -63,6 +65,7 @@ class Navigator:
         """
         start = time.perf_counter()
         self.next_replan = tick + self.cfg.planner.replan_every_ticks
+        self.grown_tick = tick
         self.planner.set_map(self.map.occupied(), self.map.known())
         self.plan = None
         grown = self.planner.grow(position)
@@ -77,6 +80,10 @@ class Navigator:
         if goal is not None:
             self.failures = 0 if self.plan is not None else self.failures + 1
         self.plan_ms = (time.perf_counter() - start) * 1e3
+
+    def field_fresh(self, tick: int) -> bool:
+        """Whether the cost field was grown within the last replan period (robots without a goal skip replans)."""
+        return self.planner.field is not None and tick - self.grown_tick <= self.cfg.planner.replan_every_ticks
 
     @property
     def unreachable(self) -> bool:

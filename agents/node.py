@@ -512,6 +512,11 @@ class AgentNode:
                 self.frontier = _GoalSlot(Goal(target.x_m, target.y_m, self.cfg.explore.hold_s), frontier=True)
             return
         goal = self.goal
+        if goal is None and not self.realm.rejoining:
+            # Nothing to plan for: without a goal the field serves only a lost robot's rejoin
+            # (replanned the tick it gets lost). Growing it every 10 ticks on every follower
+            # cost 11-25 ms each time (measured; most of a follower's real-time budget).
+            return
         self.nav.replan(self.tick, self.position, (goal.x_m, goal.y_m) if goal is not None else None)
 
     def _check_progress(self) -> None:

@@ -248,6 +248,11 @@ class RealmControl:
         out: FloatArray = delta / d * speed
         return out
 
+    @property
+    def rejoining(self) -> bool:
+        """No route to the leader, and a last parent to head back to (``_rejoin``)."""
+        return self.hops < 0 and self._last_parent is not None
+
     def _rejoin(self, last: State) -> FloatArray:
         """No route to the leader: head for where the last parent was last heard, on the map's plan.
 
@@ -259,7 +264,7 @@ class RealmControl:
         goal = np.array([last.x_m, last.y_m])
         target = goal
         nav = self.node.nav
-        if nav is not None and nav.planner.field is not None:
+        if nav is not None and nav.field_fresh(self.node.tick):
             plan = nav.planner.path_to(goal, 1.0)
             if plan is not None and plan.points.shape[0] > 1:
                 target = waypoint(nav.planner, p, plan, self.node.cfg.planner.lookahead_m)
@@ -280,7 +285,8 @@ class RealmControl:
             return np.zeros(2)
         if self.parent in peers:
             st = peers[self.parent].state
-        elif self.hops < 0 and self._last_parent is not None:
+        elif self.rejoining:
+            assert self._last_parent is not None
             return self._rejoin(self._last_parent)
         else:
             return np.zeros(2)

@@ -25,11 +25,12 @@ import zenoh
 
 from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
 from agents.node import AgentNode
-from realm_swarm import keys, mapping, planner
+from realm_swarm import follow, keys, mapping, planner
 from realm_swarm.config import Config
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan
 from realm_swarm.robot_messages import Est, Goal, MapDelta, State, Telemetry
 from realm_swarm.transport import Bus, Inbound, zenoh_config
+from realm_swarm.visibility import distance, ring_jit
 from realm_swarm.wire import DecodeError
 
 log = logging.getLogger("realm.agent")
@@ -360,8 +361,12 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
         rejected = node.queue_scenario_goals()
         if rejected:
             raise ValueError(f"scenario goal rejected: {rejected[0]}")
+        # Compile the numba kernels before the robot declares itself alive: the sim's lockstep
+        # waits for live robots only, and a fresh checkout has no compile cache.
+        distance.warm_up()
+        ring_jit.warm_up()
+        follow.warm_up()
         if node.map is not None:
-            # Before the robot declares itself alive: the sim's lockstep waits for live robots only.
             mapping.warm_up()
             planner.warm_up()
         bus = Bus(zenoh_config(cfg.zenoh))

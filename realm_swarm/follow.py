@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from realm_swarm.arraytypes import FloatArray, Vector
 
@@ -89,20 +90,29 @@ def choose_route(me: int, is_leader: bool, offers: dict[int, RouteOffer], team_s
     return cost, parent, hops
 
 
-def _point_segment_distance(points: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    ab = b - a
-    denom = float(ab @ ab)
-    if denom == 0.0:
-        return np.asarray(np.linalg.norm(points - a, axis=1))
-    t = np.clip((points - a) @ ab / denom, 0.0, 1.0)
-    return np.asarray(np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
+@njit(cache=True, nogil=True)
+def _min_segment_distance(points: FloatArray, ax: float, ay: float, bx: float, by: float) -> float:
+    """Distance from the nearest of ``points`` (M, 2) to the segment a-b (inf for none; compiled)."""
+    ux, uy = bx - ax, by - ay
+    denom = ux * ux + uy * uy
+    best = np.inf
+    for k in range(points.shape[0]):
+        px, py = points[k, 0] - ax, points[k, 1] - ay
+        t = 0.0 if denom == 0.0 else min(max((px * ux + py * uy) / denom, 0.0), 1.0)
+        dx, dy = px - t * ux, py - t * uy
+        best = min(best, dx * dx + dy * dy)
+    return float(np.sqrt(best))
 
 
 def segment_clearance(obstacles: FloatArray, a: FloatArray, b: FloatArray) -> float:
     """Distance [m] from the nearest obstacle point (M, 2) to the segment a-b (inf without points)."""
-    if obstacles.shape[0] == 0:
-        return float("inf")
-    return float(_point_segment_distance(obstacles, a, b).min())
+    return float(_min_segment_distance(np.ascontiguousarray(obstacles, dtype=np.float64),
+                                       float(a[0]), float(a[1]), float(b[0]), float(b[1])))
+
+
+def warm_up() -> None:
+    """Compile the segment clearance now (numba), not on a robot's first tick."""
+    segment_clearance(np.array([[1.0, 1.0]]), np.zeros(2), np.ones(2))
 
 
 def any_in_triangle(obstacles: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray) -> bool:
@@ -120,7 +130,7 @@ def segment_reachable(obstacles: FloatArray, p: FloatArray, target: FloatArray, 
     """Whether a disc can drive straight from p to ``target``: no obstacle point within ``clearance_m``."""
     if obstacles.shape[0] == 0:
         return True
-    return bool(_point_segment_distance(obstacles, p, target).min() >= clearance_m)
+    return segment_clearance(obstacles, p, target) >= clearance_m
 
 
 def follow_target(

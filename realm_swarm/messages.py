@@ -219,8 +219,8 @@ class Links:
         rows = d.get("links")
         if not isinstance(rows, list) or len(rows) > MAX_ROBOTS * 64:
             raise DecodeError(f"{k}.links: expected a list of at most {MAX_ROBOTS * 64} links")
-        links = []
-        for n, row in enumerate(rows):
+        links = _links_fast(rows)
+        for n, row in enumerate(rows if links is None else ()):
             if not isinstance(row, list) or len(row) != 4:
                 raise DecodeError(f"{k}.links[{n}]: expected [a, b, loss, delay_s]")
             item = dict(zip(("a", "b", "loss", "delay_s"), row, strict=True))
@@ -228,14 +228,37 @@ class Links:
             b = get_int(f"{k}.links[{n}]", item, "b", 0, MAX_ROBOTS - 1)
             if a == b:
                 raise DecodeError(f"{k}.links[{n}]: a robot cannot link to itself")
-            loss = get_float(f"{k}.links[{n}]", item, "loss", 0.0, 1.0)
-            delay = get_float(f"{k}.links[{n}]", item, "delay_s", 0.0, 60.0)
-            links.append(Link(min(a, b), max(a, b), loss, delay))
+            get_float(f"{k}.links[{n}]", item, "loss", 0.0, 1.0)
+            get_float(f"{k}.links[{n}]", item, "delay_s", 0.0, 60.0)
+        if links is None:  # the row checks agree with the fast pass, so they raised above
+            raise DecodeError(f"{k}.links: a malformed row")
         tick, t_s = get_int(k, d, "tick", 0, MAX_TICK), get_float(k, d, "t_s", 0.0)
         model = get_str(k, d, "model", 32)
         if model not in RADIO_MODELS:
             raise DecodeError(f"{k}.model: {model!r} is not one of {list(RADIO_MODELS)}")
         return cls(tick, t_s, model, tuple(links))
+
+
+def _links_fast(rows: list[Any]) -> list[Link] | None:
+    """Links from valid rows in one cheap pass; None at the first doubtful row.
+
+    Every robot decodes the whole table every tick (120 rows for 16 robots): the per-field
+    checks cost about 1.2 ms per tick. ``Links.from_bytes`` re-checks a refused table row
+    by row, so errors still name the field.
+    """
+    out = []
+    for row in rows:
+        if type(row) is not list or len(row) != 4:
+            return None
+        a, b, loss, delay = row
+        if type(a) is not int or type(b) is not int or a == b or not (0 <= a < MAX_ROBOTS and 0 <= b < MAX_ROBOTS):
+            return None
+        if type(loss) not in (float, int) or type(delay) not in (float, int):
+            return None
+        if not (0.0 <= loss <= 1.0 and 0.0 <= delay <= 60.0):  # NaN fails too
+            return None
+        out.append(Link(min(a, b), max(a, b), float(loss), float(delay)))
+    return out
 
 
 @dataclass(frozen=True)

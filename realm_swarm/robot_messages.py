@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import zlib
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
@@ -137,40 +138,46 @@ class State:
 def _vars_dict(v: EstimatorVars) -> dict[str, Any]:
     """Wire form of estimator variables: the table as uint16 ids and float64 (K, 5) terms."""
     ids = sorted(v.table)
-    terms = np.array([v.table[i] for i in ids], dtype="<f8").reshape(len(ids), 5)
+    terms = [x for i in ids for x in v.table[i]]
     out: dict[str, Any] = {
         "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
-        "table_ids": np.array(ids, dtype="<u2").tobytes(), "table_terms": terms.tobytes(), "row": None,
+        "table_ids": struct.pack(f"<{len(ids)}H", *ids), "table_terms": struct.pack(f"<{len(terms)}d", *terms),
+        "row": None,
     }
     if v.row is not None:
         row_ids = sorted(v.row)
-        out["row"] = [np.array(row_ids, dtype="<u2").tobytes(), np.array([v.row[j] for j in row_ids], "<f8").tobytes()]
+        out["row"] = [struct.pack(f"<{len(row_ids)}H", *row_ids),
+                      struct.pack(f"<{len(row_ids)}d", *(v.row[j] for j in row_ids))]
     return out
 
 
-_TERM_BOUNDS = np.array([[-1e150, 0.0, -1e300, 0.0, 0.0], [1e150, 1e300, 1e300, 1e300, float(MAX_ROBOTS)]])
+_TERM_BOUNDS = ((-1e150, 1e150), (0.0, 1e300), (-1e300, 1e300), (0.0, 1e300), (0.0, float(MAX_ROBOTS)))
 """Allowed range of each table term: x, x^2, x L x, (L x)^2, weighted degree."""
 
 
 def _parse_vars(k: str, d: Any) -> EstimatorVars:
-    """Validate the wire form of estimator variables (``k`` names the field in errors)."""
+    """Validate the wire form of estimator variables (``k`` names the field in errors).
+
+    Tables hold a few dozen numbers, so the checks run on Python tuples: numpy's per-call
+    overhead made this decoder the largest part of a control step (42 decodes per tick).
+    """
     if not isinstance(d, dict):
         raise DecodeError(f"{k}: expected a map")
     raw_ids, raw_terms = d.get("table_ids"), d.get("table_terms")
     if not isinstance(raw_ids, bytes) or len(raw_ids) % 2 or len(raw_ids) > 2 * MAX_ROBOTS:
         raise DecodeError(f"{k}.table_ids: expected at most {MAX_ROBOTS} uint16 ids")
-    ids = np.frombuffer(raw_ids, dtype="<u2")
-    if not isinstance(raw_terms, bytes) or len(raw_terms) != 40 * ids.shape[0]:
-        raise DecodeError(f"{k}.table_terms: expected {ids.shape[0]} rows of 5 float64")
-    terms = np.frombuffer(raw_terms, dtype="<f8").reshape(-1, 5)
-    if np.any(ids >= MAX_ROBOTS) or np.unique(ids).shape[0] != ids.shape[0]:
-        raise DecodeError(f"{k}.table_ids: ids must be distinct and below {MAX_ROBOTS}")
-    if not np.all(np.isfinite(terms)):
-        raise DecodeError(f"{k}.table_terms: contains NaN or inf")
-    if np.any(terms < _TERM_BOUNDS[0]) or np.any(terms > _TERM_BOUNDS[1]):
-        raise DecodeError(f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
-    rows = terms.tolist()
-    table: dict[int, Terms] = {int(i): (r[0], r[1], r[2], r[3], r[4]) for i, r in zip(ids.tolist(), rows, strict=True)}
+    n = len(raw_ids) // 2
+    if not isinstance(raw_terms, bytes) or len(raw_terms) != 40 * n:
+        raise DecodeError(f"{k}.table_terms: expected {n} rows of 5 float64")
+    ids = _distinct_ids(f"{k}.table_ids", raw_ids)
+    flat = struct.unpack(f"<{5 * n}d", raw_terms)
+    for c, (lo, hi) in enumerate(_TERM_BOUNDS):
+        if not all(lo <= x <= hi for x in flat[c::5]):
+            if not all(map(math.isfinite, flat)):
+                raise DecodeError(f"{k}.table_terms: contains NaN or inf")
+            raise DecodeError(
+                f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
+    table: dict[int, Terms] = {i: flat[5 * r:5 * r + 5] for r, i in enumerate(ids)}
     return EstimatorVars(
         get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
         get_int(k, d, "epoch", 0, 2**62),
@@ -181,6 +188,14 @@ def _parse_vars(k: str, d: Any) -> EstimatorVars:
     )
 
 
+def _distinct_ids(k: str, raw: bytes) -> tuple[int, ...]:
+    """Little-endian uint16 robot ids, each below ``MAX_ROBOTS`` and none repeated."""
+    ids: tuple[int, ...] = struct.unpack(f"<{len(raw) // 2}H", raw)
+    if (ids and max(ids) >= MAX_ROBOTS) or len(set(ids)) != len(ids):
+        raise DecodeError(f"{k}: ids must be distinct and below {MAX_ROBOTS}")
+    return ids
+
+
 def _parse_row(k: str, raw: Any) -> dict[int, float] | None:
     if raw is None:
         return None
@@ -188,13 +203,11 @@ def _parse_row(k: str, raw: Any) -> dict[int, float] | None:
         raise DecodeError(f"{k}.row: expected [uint16 ids, float64 weights] or nil")
     if len(raw[0]) % 2 or len(raw[0]) > 2 * MAX_ROBOTS or len(raw[1]) != 4 * len(raw[0]):
         raise DecodeError(f"{k}.row: ids and weights do not match (at most {MAX_ROBOTS})")
-    ids = np.frombuffer(raw[0], dtype="<u2")
-    w = np.frombuffer(raw[1], dtype="<f8")
-    if np.any(ids >= MAX_ROBOTS) or np.unique(ids).shape[0] != ids.shape[0]:
-        raise DecodeError(f"{k}.row: ids must be distinct and below {MAX_ROBOTS}")
-    if not np.all(np.isfinite(w)) or np.any(w < 0) or np.any(w > 1e6):
+    ids = _distinct_ids(f"{k}.row", raw[0])
+    w = struct.unpack(f"<{len(ids)}d", raw[1])
+    if not all(0.0 <= x <= 1e6 for x in w):
         raise DecodeError(f"{k}.row: weights must be finite and in [0, 1e6]")
-    return {int(i): float(x) for i, x in zip(ids.tolist(), w.tolist(), strict=True)}
+    return dict(zip(ids, w, strict=True))
 
 
 MAX_TRAIL_POINTS = 256

@@ -12,9 +12,8 @@ robot's record at most ``diameter`` ticks old, so decisions computed from the ta
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
-import numpy as np
+import struct
+from typing import NamedTuple
 
 HAS_TARGET = 1
 HOLDING = 2
@@ -23,14 +22,17 @@ LEADS = 4
 EXPLORE_DONE = 8
 """The robot's map shows no reachable frontier."""
 
-_DTYPE = np.dtype([("robot", "<u2"), ("flags", "<u2"), ("stamp", "<i8"), ("x", "<f4"), ("y", "<f4"),
-                   ("cost", "<f4")])
+_RECORD = struct.Struct("<HHqfff")
+"""One packed record: robot, flags, stamp [tick], target x, y [m], cost [m] (24 B)."""
 MAX_RECORDS = 256
 
 
-@dataclass(frozen=True)
-class Record:
-    """Robot ``robot``'s own account at its tick ``stamp``: target [m; world], cost [m], flags."""
+class Record(NamedTuple):
+    """Robot ``robot``'s own account at its tick ``stamp``: target [m; world], cost [m], flags.
+
+    A named tuple: every state carries the whole team's records, and a frozen dataclass's
+    constructor made decoding them a measurable part of a 16-robot tick.
+    """
 
     robot: int
     stamp: int
@@ -73,33 +75,32 @@ class TeamTable:
         self.records.pop(robot, None)
 
     def to_bytes(self) -> bytes:
-        """Packed records (little-endian; 22 B each)."""
-        arr = np.zeros(len(self.records), dtype=_DTYPE)
-        for k, r in enumerate(sorted(self.records.values(), key=lambda r: r.robot)):
-            arr[k] = (r.robot, r.flags, r.stamp, r.x_m, r.y_m, r.cost_m)
-        return arr.tobytes()
+        """Packed records (little-endian; 24 B each)."""
+        return b"".join(_RECORD.pack(r.robot, r.flags, r.stamp, r.x_m, r.y_m, r.cost_m)
+                        for r in sorted(self.records.values(), key=lambda r: r.robot))
 
 
 def parse_records(raw: object, max_robot: int) -> list[Record]:
     """Decode a packed table; ValueError naming the problem."""
-    if not isinstance(raw, bytes | bytearray) or len(raw) % _DTYPE.itemsize:
-        raise ValueError(f"team table: expected packed records of {_DTYPE.itemsize} bytes")
-    arr = np.frombuffer(bytes(raw), dtype=_DTYPE)
-    if arr.shape[0] > MAX_RECORDS:
-        raise ValueError(f"team table: {arr.shape[0]} records (at most {MAX_RECORDS})")
-    if np.any(arr["robot"] > max_robot) or np.unique(arr["robot"]).shape[0] != arr.shape[0]:
+    if not isinstance(raw, bytes | bytearray) or len(raw) % _RECORD.size:
+        raise ValueError(f"team table: expected packed records of {_RECORD.size} bytes")
+    if len(raw) > MAX_RECORDS * _RECORD.size:
+        raise ValueError(f"team table: {len(raw) // _RECORD.size} records (at most {MAX_RECORDS})")
+    rows = list(_RECORD.iter_unpack(raw))
+    robots = {r[0] for r in rows}
+    if len(robots) != len(rows) or (rows and max(robots) > max_robot):
         raise ValueError(f"team table: robot ids must be distinct and at most {max_robot}")
-    if np.any(arr["stamp"] < 0) or np.any(arr["flags"] > 15):
-        raise ValueError("team table: negative stamp or unknown flags")
-    for name in ("x", "y"):
-        v = arr[name][~np.isnan(arr[name])]
-        if np.any(~np.isfinite(v)) or np.any(np.abs(v) > 1e6):
-            raise ValueError(f"team table: {name} must be NaN (no target) or finite within 1e6 m")
-    cost = arr["cost"]
-    if np.any(~np.isfinite(cost)) or np.any(cost < -1.0) or np.any(cost > 1e7):
-        raise ValueError("team table: cost must be finite in [-1, 1e7] m")
-    return [Record(int(a["robot"]), int(a["stamp"]), float(a["x"]), float(a["y"]), float(a["cost"]), int(a["flags"]))
-            for a in arr]
+    out = []
+    for robot, flags, stamp, x, y, cost in rows:
+        if stamp < 0 or flags > 15:
+            raise ValueError("team table: negative stamp or unknown flags")
+        for name, v in (("x", x), ("y", y)):
+            if not (math.isnan(v) or abs(v) <= 1e6):
+                raise ValueError(f"team table: {name} must be NaN (no target) or finite within 1e6 m")
+        if not -1.0 <= cost <= 1e7:
+            raise ValueError("team table: cost must be finite in [-1, 1e7] m")
+        out.append(Record(robot, stamp, x, y, cost, flags))
+    return out
 
 
 def elect(records: list[Record]) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -117,7 +118,7 @@ def get_bits(kind: str, data: dict[str, Any], key: str, count: int) -> np.ndarra
 
 def field_map(msg: Any) -> dict[str, Any]:
     """A dataclass message's fields by name (ClassVars excluded), for ``pack``."""
-    return {name: getattr(msg, name) for name in msg.__dataclass_fields__}
+    return {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
 
 
 def f32_bytes(values: Any) -> bytes:

@@ -8,6 +8,7 @@ import numpy as np
 
 from realm_swarm.arraytypes import BoolArray, FloatArray, Points
 from realm_swarm.validate import positive_scalar
+from sim_server import polygons_jit
 from sim_server.world import World
 
 
@@ -54,7 +55,7 @@ def scan_all(
     world_angles = yaws[:, None] + spec.angles[None, :]
     dirs = np.stack((np.cos(world_angles), np.sin(world_angles)), axis=-1)
     ranges = world.cast(positions, dirs, spec.max_range_m)
-    body = _robot_bodies(positions, dirs, robot_radius_m)
+    body = polygons_jit.robot_bodies(positions, dirs, robot_radius_m)
     robot_hit = body < ranges
     ranges = np.minimum(ranges, body)
     returned = ranges < spec.max_range_m
@@ -67,8 +68,11 @@ def scan_all(
     return Scans(ranges, robot_hit)
 
 
-def _robot_bodies(positions: Points, dirs: FloatArray, radius: float) -> FloatArray:
-    """(N, B) distance along each robot's beams (N, B, 2) to the nearest other robot's disc; inf if none."""
+def robot_bodies_reference(positions: Points, dirs: FloatArray, radius: float) -> FloatArray:
+    """(N, B) distance along each robot's beams (N, B, 2) to the nearest other robot's disc; inf if none.
+
+    The numpy reference of ``polygons_jit.robot_bodies`` (which the sim uses).
+    """
     n = positions.shape[0]
     out = np.full(dirs.shape[:2], np.inf)
     if n < 2:

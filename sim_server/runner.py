@@ -372,6 +372,7 @@ def main(
     ``mavlink_port``: also expose robot i as a simulated MAVLink vehicle on UDP 127.0.0.1:port+i.
     """
     from realm_swarm.transport import zenoh_config
+    from sim_server import polygons_jit
     from sim_server.sim import load_world
 
     stop = stop or threading.Event()
@@ -388,6 +389,7 @@ def main(
     try:
         world = load_world(cfg, base)
         sim = Simulator(cfg, world, np.random.default_rng(cfg.run.seed))
+        polygons_jit.warm_up()  # compile the lidar kernels before the first tick
         log.info("world %s, %d robots at %s", sim.world.name, cfg.robots.count, np.round(sim.starts, 2).tolist())
         bus = Bus(zenoh_config(cfg.zenoh))
         runner = SimRunner(cfg, sim, bus, rundir)

@@ -15,7 +15,7 @@ import numpy as np
 
 from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray, Points
 from realm_swarm.validate import finite_array
-from sim_server import polygons
+from sim_server import polygons, polygons_jit
 from sim_server.gridcast import GridIndex
 from sim_server.gridcast_jit import cast_cells
 
@@ -122,7 +122,7 @@ class PolygonWorld(World):
                 out[k] = 0.0
                 continue
             near = polygons.point_segment_distance_each(origin, self._seg_a, self._seg_b) <= max_range
-            out[k] = polygons.cast_segments(origin, dirs[k], max_range, self._seg_a[near], self._seg_b[near])
+            out[k] = polygons_jit.cast_segments(origin, dirs[k], max_range, self._seg_a[near], self._seg_b[near])
         return out
 
     def segment_clear(self, p: Points, q: Points) -> BoolArray:

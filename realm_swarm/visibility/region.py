@@ -17,6 +17,7 @@ from realm_swarm.visibility import distance, metric
 from realm_swarm.visibility.augment import cloud_points, scan_polar
 from realm_swarm.visibility.flip import spherical_flip
 from realm_swarm.visibility.hull2d import ORIGIN, star_hull_complex
+from realm_swarm.visibility.ring_jit import ring_descents, ring_facets
 
 SCHEMA_VERSION = 1
 """Wire form with float32 facets (any dimension)."""
@@ -191,19 +192,9 @@ class VisibleRegion:
         ``origin`` is where the viewpoint sits in the ring (-1: not a vertex). Vertices
         that quantised onto their predecessor are dropped.
         """
-        ang = bins.astype(np.float64) * (2.0 * np.pi / ANGLE_BINS) - np.pi
-        flip_rho = 2.0 * radius - steps.astype(np.float64) * (max_range / RANGE_STEPS)
-        hull = flip_rho * np.cos(ang) + 1j * (flip_rho * np.sin(ang))
-        if origin >= 0:
-            hull = np.insert(hull, origin, 0.0)
-        hull = hull[hull != np.roll(hull, 1)] if hull.shape[0] > 1 else hull
-        if hull.shape[0] < 3:
-            raise ValueError(f"ring: {hull.shape[0]} distinct vertices; a region needs at least 3")
-        edge = np.concatenate((hull[1:], hull[:1])) - hull
-        unit_normal = -1j * edge / np.abs(edge)  # edge turned clockwise: outward for a ccw hull
-        offsets = (unit_normal.conjugate() * hull).real
-        normals = unit_normal.view(np.float64).reshape(-1, 2)
-        verts = hull.view(np.float64).reshape(-1, 2)
+        verts, normals, offsets = ring_facets(bins, steps, origin, radius, max_range, ANGLE_BINS, RANGE_STEPS)
+        if verts.shape[0] < 3:
+            raise ValueError(f"ring: {verts.shape[0]} distinct vertices; a region needs at least 3")
         region = cls._trusted(normals, offsets, radius, max_range, lse_alpha, verts)
         region._ring = (bins, steps, origin)
         return region
@@ -403,7 +394,7 @@ class VisibleRegion:
         steps = np.frombuffer(msg["steps"], dtype="<u2").astype(np.uint16)
         if not 2 <= bins.shape[0] <= MAX_FACETS:
             raise ValueError(f"bins: vertex count {bins.shape[0]} outside [2, {MAX_FACETS}]")
-        if np.any(steps == 0):
+        if not steps.all():
             raise ValueError("steps: a vertex range of 0 puts it on the viewpoint")
         origin = msg["origin"]
         if not isinstance(origin, int) or isinstance(origin, bool) or not -1 <= origin <= bins.shape[0]:
@@ -412,7 +403,7 @@ class VisibleRegion:
         max_range = positive_scalar("max_range_m", msg["max_range_m"])
         _check_radius(radius, max_range)
         lse_alpha = positive_scalar("lse_alpha", msg["lse_alpha"])
-        if np.count_nonzero(np.diff(bins.astype(np.int64)) < 0) > 1:  # one wrap past pi at most
+        if ring_descents(bins) > 1:  # one wrap past pi at most
             raise ValueError("bins: vertex angles are not in counter-clockwise order")
         return cls._from_ring(bins, steps, origin, radius, max_range, lse_alpha)
 

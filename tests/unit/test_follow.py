@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from realm_swarm.follow import (
     GuardParams,
@@ -135,3 +136,15 @@ def test_slide_along_walls_drops_only_the_part_into_the_wall():
     u = slide_along_walls(me, np.array([0.3, 0.4]), w, 0.55)
     assert u[1] <= 0.0 and u[0] > 0.2  # nothing left into the wall; it runs along it
     np.testing.assert_allclose(slide_along_walls(me, np.array([0.3, -0.4]), w, 0.55), [0.3, -0.4])
+
+
+def test_segment_clearance_matches_dense_sampling_of_the_segment():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        pts = rng.uniform(-3, 3, (int(rng.integers(1, 40)), 2))
+        a, b = rng.uniform(-3, 3, 2), rng.uniform(-3, 3, 2)
+        along = a + np.linspace(0, 1, 20001)[:, None] * (b - a)
+        brute = np.min(np.linalg.norm(pts[:, None, :] - along[None], axis=2))
+        assert segment_clearance(pts, a, b) == pytest.approx(brute, abs=1e-3)
+    assert segment_clearance(np.zeros((0, 2)), a, b) == np.inf
+    assert segment_clearance(np.array([[1.0, 1.0]]), np.zeros(2), np.zeros(2)) == pytest.approx(np.sqrt(2))

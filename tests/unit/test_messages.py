@@ -614,3 +614,22 @@ def test_float32_rounding_is_what_scan_applies() -> None:
     scan = Scan(0, 0, 0.0, 0.0, 0.1, 5.0, np.full(8, value), np.zeros(8, dtype=bool))
     out = Scan.from_bytes(scan.to_bytes())
     assert out.ranges_m[0] == _f32(value) != value
+
+
+@pytest.mark.parametrize(("row", "why"), [
+    ([2, 2, 0.0, 0.0], r"links\[1\]: a robot cannot link to itself"),
+    ([True, 2, 0.0, 0.0], r"links\[1\]\.a: expected an integer"),
+    ([1, 2, float("nan"), 0.0], r"links\[1\]\.loss: must be finite"),
+    ([1, 2, 1.5, 0.0], r"links\[1\]\.loss: 1.5 outside"),
+    ([1, 2, 0.0, -1.0], r"links\[1\]\.delay_s"),
+    ([1, 5000, 0.0, 0.0], r"links\[1\]\.b"),
+    ([1, 2, 0.0], r"links\[1\]: expected \[a, b, loss, delay_s\]"),
+])
+def test_links_decoder_names_the_bad_row(row, why):
+    good = Links(3, 0.3, "range", (Link(0, 1, 0.1, 0.02),)).to_bytes()
+    d = msgpack.unpackb(good)
+    d["links"].append(row)
+    with pytest.raises(DecodeError, match=why):
+        Links.from_bytes(msgpack.packb(d))
+    back = Links.from_bytes(good)
+    assert back.links == (Link(0, 1, 0.1, 0.02),) and back.tick == 3

@@ -1,4 +1,8 @@
+import math
+import struct
+
 import numpy as np
+import pytest
 
 from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
 from realm_swarm.mapping import GridSpec
@@ -106,6 +110,24 @@ def test_team_table_keeps_the_newest_record_and_round_trips():
     assert t.records[3].stamp == 12 and 0 not in t.records
     back = parse_records(t.to_bytes(), 1023)
     assert back[0].robot == 3 and back[0].cost_m == 4.0 and back[0].has(HAS_TARGET)
+
+
+@pytest.mark.parametrize(("fields", "why"), [
+    ((3, 0, 1, 0.0, 0.0, 1.0, 3, 0, 2, 0.0, 0.0, 1.0), "distinct"),
+    ((2000, 0, 1, 0.0, 0.0, 1.0), "at most 1023"),
+    ((3, 16, 1, 0.0, 0.0, 1.0), "unknown flags"),
+    ((3, 0, -1, 0.0, 0.0, 1.0), "negative stamp"),
+    ((3, 0, 1, math.inf, 0.0, 1.0), "x must be NaN"),
+    ((3, 0, 1, 0.0, 2e6, 1.0), "y must be NaN"),
+    ((3, 0, 1, 0.0, 0.0, math.nan), "cost"),
+    ((3, 0, 1, 0.0, 0.0, -2.0), "cost"),
+])
+def test_team_table_decoder_rejects_bad_records(fields, why):
+    raw = struct.pack("<" + "HHqfff" * (len(fields) // 6), *fields)
+    with pytest.raises(ValueError, match=why):
+        parse_records(raw, 1023)
+    with pytest.raises(ValueError, match="24 bytes"):
+        parse_records(raw + b"x", 1023)
 
 
 def test_election_is_the_nearest_to_its_target_and_the_leader_keeps_it_until_it_holds():

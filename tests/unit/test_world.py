@@ -341,3 +341,28 @@ def test_grid_short_free_segments_are_clear_and_free_beams_reach_max_range_exact
     dirs = np.stack((np.cos(angles), np.sin(angles)), axis=-1)
     ranges = world.cast(np.array([[2.0, 2.0]]), dirs, 0.7)
     assert np.all(ranges == 0.7)
+
+
+def test_compiled_polygon_kernels_equal_the_numpy_references():
+    from sim_server import polygons_jit
+    from sim_server.lidar import robot_bodies_reference
+
+    rng = np.random.default_rng(11)
+    world = random_polygon_world(rng)
+    for origin in free_points(world, rng, 20):
+        angles = rng.uniform(-np.pi, np.pi, 180)
+        dirs = np.column_stack((np.cos(angles), np.sin(angles)))
+        ref = polygons.cast_segments(origin, dirs, 8.0, world._seg_a, world._seg_b)
+        np.testing.assert_array_equal(polygons_jit.cast_segments(origin, dirs, 8.0, world._seg_a, world._seg_b), ref)
+    # Rays through a shared vertex and along an edge (the closed-set rules).
+    square_a = np.array([[1.0, -1.0], [1.0, 1.0]])
+    square_b = np.array([[1.0, 1.0], [3.0, 1.0]])
+    dirs = np.array([[1.0, 1.0], [1.0, 0.0], [0.0, 1.0]]) / np.array([[np.sqrt(2)], [1.0], [1.0]])
+    np.testing.assert_array_equal(polygons_jit.cast_segments(np.zeros(2), dirs, 5.0, square_a, square_b),
+                                  polygons.cast_segments(np.zeros(2), dirs, 5.0, square_a, square_b))
+    positions = rng.uniform(0, 6, (9, 2))
+    angles = rng.uniform(-np.pi, np.pi, (9, 120))
+    beams = np.stack((np.cos(angles), np.sin(angles)), axis=-1)
+    np.testing.assert_allclose(polygons_jit.robot_bodies(positions, beams, 0.3),
+                               robot_bodies_reference(positions, beams, 0.3), rtol=1e-12)
+    assert np.isinf(polygons_jit.robot_bodies(positions[:1], beams[:1], 0.3)).all()
