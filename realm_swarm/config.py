@@ -42,6 +42,10 @@ class RunConfig:
     """End the run as soon as every robot reports its goals reached and held (if any were given)."""
     wait_for_team: bool = False
     """Real time too: start the clock only once every robot is alive (``realm launch`` sets it)."""
+    robot_niceness: int = 5
+    """``realm launch`` runs the robot processes at this niceness (0-19) above the sim's. The sim
+    stands for the physical world, which takes no robot's CPU: at equal priority 16 robots on
+    2 cores starved it, and its ticks ran late (measured: 92 of 200 overran, 1 at niceness 5)."""
 
     def __post_init__(self) -> None:
         check_swarm(self.swarm)
@@ -51,6 +55,8 @@ class RunConfig:
         _positive("run.duration_s", self.duration_s, allow_zero=True)
         _positive("run.lockstep_timeout_s", self.lockstep_timeout_s)
         _positive("run.start_timeout_s", self.start_timeout_s)
+        if isinstance(self.robot_niceness, bool) or not 0 <= self.robot_niceness <= 19:
+            raise ConfigError(f"run.robot_niceness: must be an integer in [0, 19], got {self.robot_niceness!r}")
 
 
 @dataclass(frozen=True)

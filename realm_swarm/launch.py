@@ -145,7 +145,8 @@ def main(
 
     sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, *wait, *fleet, "--out", str(out), *sim_net])
     agents = {
-        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_mode, *vehicle(i), *agent_net])
+        i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_mode, *vehicle(i), *agent_net],
+                 cfg.run.robot_niceness)
         for i in range(cfg.robots.count)
     }
     log.info("launched sim (pid %d) and %d robots; run directory %s", sim.pid, len(agents), out)

@@ -3,10 +3,30 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray, Points
 from sim_server.world import World
+
+
+@njit(cache=True, nogil=True)
+def _mark_seen(todo: np.ndarray, base: int, stencil: np.ndarray, stencil_xy: np.ndarray, off_x: float, off_y: float,
+               yaw: float, angle0: float, step: float, ranges: np.ndarray) -> int:  # pragma: no cover - compiled
+    """Clear the still-to-cover cells of one robot's stencil that its scan reaches; how many."""
+    beams = ranges.shape[0]
+    count = 0
+    for k in range(stencil.shape[0]):
+        i = base + stencil[k]
+        if not todo[i]:
+            continue
+        x = stencil_xy[k, 0] + off_x
+        y = stencil_xy[k, 1] + off_y
+        beam = int(np.rint((np.arctan2(y, x) - yaw - angle0) / step)) % beams
+        if np.hypot(x, y) <= ranges[beam]:
+            todo[i] = False
+            count += 1
+    return count
 
 
 class Coverage:
@@ -57,6 +77,21 @@ class Coverage:
 
     def update(self, positions: Points, yaws: FloatArray, ranges_m: FloatArray, angles: FloatArray) -> float:
         """Mark what each robot's scan (N, B) [m] at ``angles`` (B,) [rad; body] covers; return the fraction."""
+        h, w = self.reachable.shape
+        for p, yaw, ranges in zip(positions, yaws, ranges_m, strict=True):
+            r, c = self._cells(p[None, :])[0]
+            if not (0 <= r < h and 0 <= c < w):
+                continue
+            base = (r + self._span) * self._width + (c + self._span)
+            centre = self.origin + (np.array([c, r]) + 0.5) * self.cell_m
+            off = centre - p
+            self._covered += _mark_seen(self._todo_flat, base, self._stencil_flat, self._stencil_xy,
+                                        float(off[0]), float(off[1]), float(yaw), float(angles[0]),
+                                        2.0 * np.pi / angles.size, np.ascontiguousarray(ranges, dtype=np.float64))
+        return self.fraction
+
+    def update_reference(self, positions: Points, yaws: FloatArray, ranges_m: FloatArray, angles: FloatArray) -> float:
+        """``update`` in numpy (the reference the compiled stencil walk is tested against)."""
         beams = angles.size
         step = 2.0 * np.pi / beams
         h, w = self.reachable.shape
@@ -90,3 +125,9 @@ class Coverage:
     def fraction(self) -> float:
         """Covered share of the reachable cells, in [0, 1]; 0 when nothing is reachable."""
         return self._covered / self.total if self.total else 0.0
+
+
+def warm_up() -> None:
+    """Compile the stencil walk now, not on the sim's first tick."""
+    todo = np.ones(9, dtype=bool)
+    _mark_seen(todo, 4, np.array([-1, 0, 1], dtype=np.intp), np.zeros((3, 2)), 0.1, 0.0, 0.0, 0.0, 0.5, np.ones(4))

@@ -36,6 +36,9 @@ CMD_FRESH_S = 0.5
 """Real time: a command older than this [s, wall] is treated as zero."""
 RESEND_S = 0.25
 """Lockstep: resend a tick's scan to robots that have not answered after this long [s, wall]."""
+CLOCK_EVERY_TICKS = 10
+"""The clock (sim time, lockstep or not) goes out every this many ticks: every robot receives it,
+and at 16 robots one message per robot-tick is about 5% of a robot's messaging."""
 
 
 @dataclass
@@ -159,7 +162,7 @@ class SimRunner:
 
     # ---- output ------------------------------------------------------------------------
     def publish(self, obs: Observation, robots: list[int] | None = None) -> None:
-        """Links, then each robot's odometry and scan, then truth and the clock.
+        """Links, then each robot's odometry and scan, then truth and (every ``CLOCK_EVERY_TICKS``) the clock.
 
         ``robots`` limits the per-robot part (a lockstep resend to robots that did not answer).
         """
@@ -180,8 +183,9 @@ class SimRunner:
             tuple(obs.truth.edges), obs.truth.connected, obs.truth.lambda2, obs.coverage, self.sim.counters.collisions,
         )
         self.bus.put(keys.sim(s, "truth"), truth.to_bytes())
-        clock = Clock(obs.tick, obs.t_s, self.cfg.run.dt_s, self.cfg.run.lockstep)
-        self.bus.put(keys.sim(s, "clock"), clock.to_bytes())
+        if obs.tick % CLOCK_EVERY_TICKS == 0 or robots is not None:
+            clock = Clock(obs.tick, obs.t_s, self.cfg.run.dt_s, self.cfg.run.lockstep)
+            self.bus.put(keys.sim(s, "clock"), clock.to_bytes())
 
     # ---- loop --------------------------------------------------------------------------
     def wait_for_robots(self, stop: threading.Event) -> None:
@@ -372,7 +376,7 @@ def main(
     ``mavlink_port``: also expose robot i as a simulated MAVLink vehicle on UDP 127.0.0.1:port+i.
     """
     from realm_swarm.transport import zenoh_config
-    from sim_server import polygons_jit
+    from sim_server import coverage, polygons_jit
     from sim_server.sim import load_world
 
     stop = stop or threading.Event()
@@ -389,7 +393,8 @@ def main(
     try:
         world = load_world(cfg, base)
         sim = Simulator(cfg, world, np.random.default_rng(cfg.run.seed))
-        polygons_jit.warm_up()  # compile the lidar kernels before the first tick
+        polygons_jit.warm_up()  # compile the lidar and coverage kernels before the first tick
+        coverage.warm_up()
         log.info("world %s, %d robots at %s", sim.world.name, cfg.robots.count, np.round(sim.starts, 2).tolist())
         bus = Bus(zenoh_config(cfg.zenoh))
         runner = SimRunner(cfg, sim, bus, rundir)

@@ -298,6 +298,7 @@ def test_missing_required_link_endpoint_is_a_config_error(tmp_path: Path) -> Non
         ("[run]\ndt_s = 0.0\n", r"run\.dt_s: must be > 0"),
         ("[run]\ndt_s = -0.1\n", r"run\.dt_s: must be > 0"),
         ("[run]\nduration_s = -1\n", r"run\.duration_s: must be >= 0"),
+        ("[run]\nrobot_niceness = 20\n", r"run\.robot_niceness: must be an integer in \[0, 19\], got 20"),
         ("[run]\nlockstep_timeout_s = 0\n", r"run\.lockstep_timeout_s: must be > 0"),
         ('[run]\nswarm = "a/b"\n', r"swarm name 'a/b'"),
         ('[run]\nswarm = ""\n', r"swarm name ''"),

@@ -209,3 +209,21 @@ def test_auto_starts_keep_two_radii_apart_for_big_robots():
     bw = builtin_world("large")
     starts = auto_starts(bw.world, bw.start_anchor, 6, 0.7, spacing_m=1.2)
     check_starts(bw.world, starts, 0.7)
+
+
+def test_compiled_coverage_update_equals_the_numpy_reference():
+    from realm_swarm.config import load_config
+    from sim_server.sim import Simulator, load_world
+
+    cfg = load_config("configs/demo.toml", ["robots.count=6"])
+    sim = Simulator(cfg, load_world(cfg), np.random.default_rng(4))
+    rng = np.random.default_rng(9)
+    fast = Coverage(sim.world, sim.positions, 0.3, cfg.lidar.max_range_m)
+    ref = Coverage(sim.world, sim.positions, 0.3, cfg.lidar.max_range_m)
+    for _ in range(40):
+        obs = sim.sense()
+        a = fast.update(obs.positions, obs.yaws, obs.scans.ranges_m, sim.lidar.angles)
+        b = ref.update_reference(obs.positions, obs.yaws, obs.scans.ranges_m, sim.lidar.angles)
+        assert a == b
+        sim.advance(rng.uniform(-1, 1, (6, 2)) * 0.7, rng.uniform(-1, 1, 6))
+    assert np.array_equal(fast.covered, ref.covered) and 0.0 < a < 1.0
