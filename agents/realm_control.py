@@ -74,6 +74,8 @@ class RealmControl:
         self.lost_ticks = 0
         """Ticks in a row without a route to the leader."""
         self._slide_sides: dict[int, float] = {}
+        self._tree_tick: dict[int, int] = {}
+        """Neighbour -> last tick its edge to this robot was a tree edge (``_tree_ids``)."""
 
     def command(self, u_c: FloatArray, trusted: bool) -> tuple[FloatArray, FloatArray]:
         """realm: own goal or the parent's trail, neighbour repulsion, k_c u_c, then the step guard.
@@ -142,7 +144,7 @@ class RealmControl:
         disc (centre and a ring at ``VIEW_RING_M``) lies in each tree neighbour's own visible
         region, unless all of it stays there.
         """
-        tree = [q for j, q in peers.items() if q.state.parent == self.node.robot_id or j == self.parent]
+        tree = [peers[j] for j in sorted(self._tree_ids(peers))]
         if not tree:
             return scale
 
@@ -189,11 +191,13 @@ class RealmControl:
         if self.node.position is None:
             return {}
         out = {}
-        for j, q in self.node.fresh_peers().items():
+        peers = self.node.fresh_peers()
+        tree = self._tree_ids(peers)
+        for j, q in peers.items():
             other = np.array([q.state.x_m, q.state.y_m])
             d = float(np.linalg.norm(other - self.node.position))
             keep, clear = self.guard.keep_range_m, TREE_CLEARANCE_M
-            if j == self.parent or q.state.parent == self.node.robot_id:
+            if j in tree:
                 keep, clear = keep + PARENT_SLACK_M, 0.02
             if 0.0 < d <= keep and segment_clearance(self.node.obstacles, self.node.position, other) >= clear:
                 out[j] = d
@@ -218,6 +222,27 @@ class RealmControl:
             self.parent = parent
         if self.parent in peers:
             self._last_parent = peers[self.parent].state
+        me = self.node.robot_id
+        for j, q in peers.items():
+            if j == self.parent or q.state.parent == me:
+                self._tree_tick[j] = self.node.tick
+
+    def _tree_ids(self, peers: dict[int, _Peer]) -> set[int]:
+        """Neighbours whose edge to this robot is, or was within ``_sticky_ticks``, a tree edge.
+
+        When the leader changes, the tree re-roots hop by hop and for a while an edge belongs
+        to neither end's tree: nobody guarded it, the range slack was gone with it, and robots
+        found themselves just beyond the keep range of the robot they had followed, with no
+        route left (measured: the one disconnection of a spread-targets run). Such an edge
+        stays guarded, with its slack, until the new tree has formed.
+        """
+        me, now, window = self.node.robot_id, self.node.tick, self._sticky_ticks()
+        return {j for j, q in peers.items()
+                if j == self.parent or q.state.parent == me or now - self._tree_tick.get(j, -(2**62)) <= window}
+
+    def _sticky_ticks(self) -> int:
+        """How long an edge stays guarded after it left the tree: twice the re-rooting grace."""
+        return 2 * (2 * len(self.node.alive) + 5)
 
     def _kept(self, peers: dict[int, _Peer]) -> list[tuple[FloatArray, float]]:
         """Tree edges this robot guards, with the clearance each needs.
@@ -230,6 +255,9 @@ class RealmControl:
         if self.parent in peers:
             q = peers[self.parent].state
             kept.append((np.array([q.x_m, q.y_m]), self.guard.parent_margin_m))
+        for j in self._tree_ids(peers):  # edges that just left the tree: line of sight only
+            if j != self.parent and peers[j].state.parent != self.node.robot_id:
+                kept.append((np.array([peers[j].state.x_m, peers[j].state.y_m]), self.guard.parent_margin_m))
         return kept
 
     def _close_up(self, parent: FloatArray) -> FloatArray | None:
