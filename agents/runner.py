@@ -23,6 +23,7 @@ from functools import partial
 import numpy as np
 import zenoh
 
+from agents import joining
 from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
 from agents.node import AgentNode
 from realm_swarm import keys, mapping, planner
@@ -112,8 +113,9 @@ class AgentRunner:
         except DecodeError as exc:
             self._reject(f"goal: {exc}")
             return f"rejected: {exc}"
-        reason = self.node.on_goal(goal)
+        reason = self.cfg.goal_policy.refusal(goal.x_m, goal.y_m, remote=True) or self.node.on_goal(goal)
         if reason is not None:
+            log.warning("robot %d refused goal (%.2f, %.2f): %s", self.me, goal.x_m, goal.y_m, reason)
             return f"rejected: {reason}"
         log.info("robot %d accepted goal (%.2f, %.2f) hold %.1fs", self.me, goal.x_m, goal.y_m, goal.hold_s)
         return f"accepted: goal ({goal.x_m:.2f}, {goal.y_m:.2f}) hold {goal.hold_s:.1f}s"
@@ -364,14 +366,18 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
             # Before the robot declares itself alive: the sim's lockstep waits for live robots only.
             mapping.warm_up()
             planner.warm_up()
-        bus = Bus(zenoh_config(cfg.zenoh))
+        bus = Bus(zenoh_config(cfg.zenoh, role=f"robot-{robot_id}"))
         if vehicle_url is not None:
             vehicle = MavlinkVehicle(cfg, robot_id, vehicle_url, bus.inbox.put)
             vehicle.open(stop)
         runner = AgentRunner(cfg, node, bus, vehicle)
         log.info("robot %d up in swarm %s", robot_id, cfg.run.swarm)
+        log.info("robot %d joined: heard %s", robot_id, joining.await_swarm(runner, stop, cfg.zenoh.join_timeout_s))
         runner.run(stop)
         return 0
+    except joining.IsolatedError as exc:
+        log.error("%s", exc)
+        return joining.ISOLATED_EXIT
     except VehicleError as exc:
         log.error("robot %d failed: %s", robot_id, exc)
         return 0 if stop.is_set() else 1

@@ -130,7 +130,7 @@ def _goal(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"realm goal: {exc}", file=sys.stderr)
         return 2
-    bus = Bus(zenoh_config(cfg.zenoh))
+    bus = Bus(zenoh_config(cfg.zenoh, role="operator"))
     answers: list[str] = []
     try:
         # A fresh peer needs a moment to learn routes to the robot: ask again until answered.
@@ -233,6 +233,21 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _certs(args: argparse.Namespace) -> int:
+    from realm_swarm import certs
+
+    try:
+        sans = tuple(args.san or ["IP:127.0.0.1"])
+        made = certs.make(Path(args.dir), args.robots, tuple(args.guest), sans, args.days)
+    except certs.CertError as exc:
+        print(f"realm certs: {exc}", file=sys.stderr)
+        return 1
+    for identity in made:
+        print(f"{identity.name:<12} CN={identity.common_name}")
+    print(f"credentials in {args.dir} (private keys and passwords: keep them out of version control)")
+    return 0
+
+
 def format_summary(summary: dict[str, object]) -> str:
     """The summary as a two-column table."""
     width = max(len(k) for k in summary)
@@ -326,6 +341,16 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--out", help="directory for the PNGs (default RUN_DIR/plots)")
     plot.add_argument("--picture", metavar="FILE", help="write only the map figure, to FILE (the README picture)")
     plot.set_defaults(func=_plot)
+    certs = sub.add_parser("certs", help="make test credentials for configs/zenoh/secure.json5 (CA, certificates, "
+                                         "keys, passwords) with openssl")
+    certs.add_argument("dir", help="empty directory to write (e.g. runs/secure; never commit it)")
+    certs.add_argument("--robots", type=int, default=4, help="robot identities robot-0.. to make")
+    certs.add_argument("--guest", action="append", default=[], metavar="NAME",
+                       help="also an authenticated non-member identity NAME (CN realm-guest; for tests)")
+    certs.add_argument("--san", action="append", default=None, metavar="IP:ADDR|DNS:NAME",
+                       help="subjectAltName of every certificate: the addresses peers dial (default IP:127.0.0.1)")
+    certs.add_argument("--days", type=int, default=30, help="validity [days]")
+    certs.set_defaults(func=_certs)
     return parser
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from realm_swarm.edges import EdgeParams
+from realm_swarm.goal_policy import GoalPolicyConfig
 from realm_swarm.keys import check_swarm
 
 
@@ -173,10 +174,25 @@ class ZenohConfig:
     """How ``realm launch`` wires its processes on loopback when the config names no endpoints:
     ``star`` (each robot a Zenoh client of the sim, which routes: 17 links for 16 robots, about
     12% less CPU than a mesh at 16 robots here) or ``mesh`` (every process a peer of every other)."""
+    secure_dir: str = ""
+    """Credentials directory from ``realm certs`` (TLS certificates, user/password): each process
+    authenticates as its own identity (needs a secured ``config_file``; see docs/security.md)."""
+    identity: str = ""
+    """Identity in ``secure_dir`` to authenticate as; empty: the process's role (sim, robot-<id>, operator)."""
+    join_timeout_s: float = 20.0
+    """A robot that has heard neither the sim nor a teammate this long [s, wall] after start-up
+    stops with exit code 3 (isolated: e.g. its authentication failed); 0 = wait forever."""
 
     def __post_init__(self) -> None:
         if not 100 <= self.lease_ms <= 600_000:
             raise ConfigError(f"zenoh.lease_ms: must be in [100, 600000], got {self.lease_ms}")
+        _positive("zenoh.join_timeout_s", self.join_timeout_s, allow_zero=True)
+        if self.secure_dir and not self.config_file:
+            raise ConfigError("zenoh.secure_dir needs zenoh.config_file (e.g. configs/zenoh/secure.json5)")
+        if self.secure_dir and self.multicast_scouting:
+            # A peer connects to whatever it discovers, and the accepting side asks for no password.
+            raise ConfigError("zenoh.secure_dir needs zenoh.multicast_scouting = false (a peer found by "
+                              "multicast would be connected to without giving a password)")
         if self.launch_topology not in ("star", "mesh"):
             raise ConfigError(f"zenoh.launch_topology: must be 'star' or 'mesh', got {self.launch_topology!r}")
 
@@ -454,6 +470,7 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     explore: ExploreConfig = field(default_factory=ExploreConfig)
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    goal_policy: GoalPolicyConfig = field(default_factory=GoalPolicyConfig)
 
     def __post_init__(self) -> None:
         if self.explore.enabled and not (self.mapping.enabled and self.planner.enabled):
@@ -466,6 +483,9 @@ class Config:
         for k, g in enumerate(self.agent.goals):
             if g.robot >= self.robots.count:
                 raise ConfigError(f"agent.goals[{k}]: robot {g.robot} is not in the team of {self.robots.count}")
+            refused = self.goal_policy.refusal(g.x, g.y, remote=False)
+            if refused:
+                raise ConfigError(f"agent.goals[{k}]: {refused}")
         if self.agent.flip_radius_m <= self.lidar.max_range_m:
             raise ConfigError(
                 f"agent.flip_radius_m ({self.agent.flip_radius_m}) must exceed "

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import IO
 
-from realm_swarm.config import Config
+from realm_swarm.config import Config, ConfigError
 from realm_swarm.progress import MetricsTail, Progress, snapshot_from_record
 
 log = logging.getLogger("realm.launch")
@@ -94,9 +94,14 @@ def main(
     ``mavlink_port``: the sim exposes robot i as a MAVLink vehicle on UDP 127.0.0.1:port+i and
     every robot process flies it (``--vehicle mavlink:udpout:127.0.0.1:port+i``).
     """
+    if cfg.zenoh.secure_dir and cfg.zenoh.launch_topology == "star":
+        # Access control is per link: robots refuse goals that the sim relays (it is a member).
+        raise ConfigError('zenoh.secure_dir needs zenoh.launch_topology = "mesh": access control is per link, '
+                          "and robots refuse goals the sim relays (see docs/security.md)")
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     port = free_loopback_port()
+    scheme = "tls" if cfg.zenoh.secure_dir else "tcp"
     base = [sys.executable, "-m", "realm_swarm.cli"]
     cfg_arg = [config_path] if config_path else []
     sets: list[str] = []
@@ -104,13 +109,13 @@ def main(
         sets += ["--set", item]
     # Everything stays on loopback unless the config names its own endpoints.
     net = ["--set", "zenoh.multicast_scouting=false"] if not cfg.zenoh.connect and not cfg.zenoh.listen else []
-    sim_net = [*net, "--listen", f"tcp/127.0.0.1:{port}"] if net else []
+    sim_net = [*net, "--listen", f"{scheme}/127.0.0.1:{port}"] if net else []
     if not net:
         agent_net: list[str] = []
     elif cfg.zenoh.launch_topology == "star":
-        agent_net = [*net, "--set", 'zenoh.mode="client"', "--connect", f"tcp/127.0.0.1:{port}"]
+        agent_net = [*net, "--set", 'zenoh.mode="client"', "--connect", f"{scheme}/127.0.0.1:{port}"]
     else:
-        agent_net = [*net, "--listen", "tcp/127.0.0.1:0", "--connect", f"tcp/127.0.0.1:{port}"]
+        agent_net = [*net, "--listen", f"{scheme}/127.0.0.1:0", "--connect", f"{scheme}/127.0.0.1:{port}"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     files: list[IO[bytes]] = []
 
@@ -125,12 +130,12 @@ def main(
         from realm_swarm.viz.subscriber import READY
 
         rec_port = free_loopback_port()
-        rec_net = [*net, "--listen", f"tcp/127.0.0.1:{rec_port}"] if net else []
+        rec_net = [*net, "--listen", f"{scheme}/127.0.0.1:{rec_port}"] if net else []
         # Niced: on a busy machine the robots get the CPU first; the recorder catches up from its queue.
         recorder = spawn("recorder", [*base, "viz", *cfg_arg, *sets, "--save", str(out / "recording.rrd"), *rec_net],
                          niceness=RECORDER_NICENESS)
         if _wait_ready(recorder, logs / "recorder.out", READY, stop):
-            sim_net = [*sim_net, "--connect", f"tcp/127.0.0.1:{rec_port}"] if net else sim_net
+            sim_net = [*sim_net, "--connect", f"{scheme}/127.0.0.1:{rec_port}"] if net else sim_net
         else:
             log.warning("the recorder did not come up (see logs/recorder.out); running without recording.rrd")
             _stop(recorder, "recorder")

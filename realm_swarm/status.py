@@ -170,7 +170,7 @@ def main(cfg: Config, stop: threading.Event, once: bool, wait_s: float = 3.0, in
     tty = stream.isatty()
     swarm = cfg.run.swarm
     table = SwarmTable(expected)
-    bus = Bus(zenoh_config(cfg.zenoh))
+    bus = Bus(zenoh_config(cfg.zenoh, role="operator"))
     try:
         runner = StatusRunner(swarm, bus, table)
         start = time.monotonic()

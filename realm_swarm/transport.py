@@ -18,6 +18,7 @@ from typing import Any
 
 import zenoh
 
+from realm_swarm import secure
 from realm_swarm.config import ZenohConfig
 
 log = logging.getLogger("realm.transport")
@@ -32,9 +33,16 @@ class Inbound:
     deleted: bool = False
 
 
-def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
-    """A ``zenoh.Config`` from our settings; ``listen``/``connect`` override the config's lists."""
+def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: list[str] | None = None,
+                 role: str | None = None) -> zenoh.Config:
+    """A ``zenoh.Config`` from our settings; ``listen``/``connect`` override the config's lists.
+
+    ``role``: the identity (``sim``, ``robot-<id>``, ``operator``) this process authenticates as
+    when ``cfg.secure_dir`` is set and ``cfg.identity`` is not.
+    """
     conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+    if cfg.secure_dir:
+        secure.apply_identity(conf, cfg.secure_dir, secure.identity_name(cfg.identity, role))
     conf.insert_json5("mode", json.dumps(cfg.mode))
     endpoints_listen = cfg.listen if listen is None else listen
     endpoints_connect = cfg.connect if connect is None else connect

@@ -389,7 +389,7 @@ def main(
         world = load_world(cfg, base)
         sim = Simulator(cfg, world, np.random.default_rng(cfg.run.seed))
         log.info("world %s, %d robots at %s", sim.world.name, cfg.robots.count, np.round(sim.starts, 2).tolist())
-        bus = Bus(zenoh_config(cfg.zenoh))
+        bus = Bus(zenoh_config(cfg.zenoh, role="sim"))
         runner = SimRunner(cfg, sim, bus, rundir)
         if mavlink_port is not None:
             from sim_server.mav_fleet import MavlinkFleet

@@ -158,7 +158,7 @@ def main(cfg: Config, sink: Sink, stop: threading.Event, base: Path | None = Non
     cpu0 = time.process_time()
     started = time.monotonic()
     try:
-        bus = Bus(zenoh_config(cfg.zenoh))
+        bus = Bus(zenoh_config(cfg.zenoh, role="operator"))
         sub = VizSubscriber(swarm, bus, logger)
         log.info("%s to realm/%s (%s %s)", READY, swarm, sink.kind, sink.target)
         sub.run(stop, None if duration_s is None else started + duration_s)
