@@ -63,9 +63,10 @@ def _goal_answers(bus: Bus, swarm: str, x: float, y: float, timeout_s: float = 1
             if r.ok is not None]
 
 
-def _realm_goal(swarm: str, port: int, creds: Path, identity: str = "") -> subprocess.CompletedProcess[str]:
+def _realm_goal(swarm: str, port: int, creds: Path, identity: str = "",
+                robot: int = 0) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "realm_swarm.cli", "goal", "--swarm", swarm, "0", "3.5", "2.5", "--timeout", "8",
+        [sys.executable, "-m", "realm_swarm.cli", "goal", "--swarm", swarm, str(robot), "3.5", "2.5", "--timeout", "8",
          *secure_sets(creds, identity), *tls_args(port, listen=False)],
         capture_output=True, text=True, timeout=90, cwd=ROOT,
     )
@@ -83,8 +84,10 @@ def test_strangers_cannot_command_robots_the_operator_can_and_members_hear_each_
               "--set", "agent.k_c=0.0", "--set", "run.stop_when_done=false", *secure_sets(creds)]
     sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", *common, *tls_args(port, listen=True)],
                 tmp_path / "sim.log")
-    agents = [spawn(["-m", "realm_swarm.cli", "agent", "--id", str(i), *common, *tls_args(port, listen=False)],
-                    tmp_path / f"agent{i}.log") for i in (0, 1)]
+    # Robot 1 takes no goals from the network whoever sends them (its own goal policy).
+    policy = {0: [], 1: ["--set", "goal_policy.accept_remote=false"]}
+    agents = [spawn(["-m", "realm_swarm.cli", "agent", "--id", str(i), *common, *policy[i],
+                     *tls_args(port, listen=False)], tmp_path / f"agent{i}.log") for i in (0, 1)]
     agent0_log = tmp_path / "agent0.log"
     with running(sim, *agents):
         wait_for(lambda: all("joined: heard" in (tmp_path / f"agent{i}.log").read_text() for i in (0, 1)), 60,
@@ -141,6 +144,9 @@ def test_strangers_cannot_command_robots_the_operator_can_and_members_hear_each_
             # The operator's goal is taken and obeyed.
             ok = _realm_goal(swarm, port, creds)
             assert ok.returncode == 0 and "robot 0: accepted: goal (3.50, 2.50)" in ok.stdout, ok
+            refused = _realm_goal(swarm, port, creds, robot=1)
+            assert refused.returncode == 1, refused
+            assert "robot 1: rejected: goals from the network are disabled" in refused.stdout, refused
             assert pump(watch.bus, watch.file, lambda: math.dist(watch.positions[0], (3.5, 2.5)) < 0.4, 60), \
                 f"robot 0 did not reach the operator's goal: at {watch.positions[0]}"
             # Positive control for the cmd_vel check: a member's command does move robot 2.
