@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import stat
 import subprocess
@@ -45,7 +46,8 @@ def test_goal_policy_refusals_name_the_setting():
     assert closed.refusal(1.0, 1.0, remote=False) is None  # the scenario's own goals still go
     fenced = GoalPolicyConfig(area=SQUARE)
     assert fenced.refusal(1.0, 1.0, remote=True) is None
-    assert fenced.refusal(5.0, 1.0, remote=True) == "goal (5.00, 1.00) is outside the allowed goal area (goal_policy.area)"
+    assert fenced.refusal(5.0, 1.0, remote=True) == \
+        "goal (5.00, 1.00) is outside the allowed goal area (goal_policy.area)"
 
 
 def test_goal_policy_config_is_strict_and_checks_scenario_goals(tmp_path):
@@ -53,7 +55,7 @@ def test_goal_policy_config_is_strict_and_checks_scenario_goals(tmp_path):
     assert cfg.goal_policy == GoalPolicyConfig(False, SQUARE)
     with pytest.raises(ConfigError, match=r"unknown key\(s\) goal_policy.sources"):
         load_config(None, ["goal_policy.sources=1"])
-    with pytest.raises(ConfigError, match="goal_policy.area: expected at least 3"):
+    with pytest.raises(ConfigError, match=re.escape("goal_policy.area: expected at least 3")):
         load_config(None, ["goal_policy.area=[[0.0, 0.0], [1.0, 1.0]]"])
     with pytest.raises(ConfigError, match="enclose no area"):
         load_config(None, ["goal_policy.area=[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]"])
@@ -64,9 +66,9 @@ def test_goal_policy_config_is_strict_and_checks_scenario_goals(tmp_path):
 
 
 def test_secure_dir_needs_a_secured_config_file_and_no_multicast():
-    with pytest.raises(ConfigError, match="needs zenoh.config_file"):
+    with pytest.raises(ConfigError, match=re.escape("needs zenoh.config_file")):
         ZenohConfig(secure_dir="x", multicast_scouting=False)
-    with pytest.raises(ConfigError, match="needs zenoh.multicast_scouting = false"):
+    with pytest.raises(ConfigError, match=re.escape("needs zenoh.multicast_scouting = false")):
         ZenohConfig(secure_dir="x", config_file=str(SECURE_JSON5))
     with pytest.raises(ConfigError, match="join_timeout_s"):
         ZenohConfig(join_timeout_s=-1.0)
@@ -75,7 +77,7 @@ def test_secure_dir_needs_a_secured_config_file_and_no_multicast():
 def test_identity_defaults_to_the_role_and_must_exist():
     assert identity_name("", "robot-3") == "robot-3"
     assert identity_name("guest", "robot-3") == "guest"
-    with pytest.raises(SecureConfigError, match="set zenoh.identity"):
+    with pytest.raises(SecureConfigError, match=re.escape("set zenoh.identity")):
         identity_name("", None)
 
 
