@@ -396,7 +396,7 @@ def main(
         polygons_jit.warm_up()  # compile the lidar and coverage kernels before the first tick
         coverage.warm_up()
         log.info("world %s, %d robots at %s", sim.world.name, cfg.robots.count, np.round(sim.starts, 2).tolist())
-        bus = Bus(zenoh_config(cfg.zenoh))
+        bus = Bus(zenoh_config(cfg.zenoh, role="sim"))
         runner = SimRunner(cfg, sim, bus, rundir)
         if mavlink_port is not None:
             from sim_server.mav_fleet import MavlinkFleet
