@@ -28,7 +28,8 @@ def run(
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "run"
             subprocess.run(
-                [sys.executable, "-m", "realm_swarm.cli", "launch", str(CONFIG), "--out", str(out),
+                [sys.executable, "-m", "realm_swarm.cli", "launch", str(CONFIG), "--out", str(out), "--no-record",
+                 "--no-plots",
                  "--set", f"robots.count={n}", "--set", f"run.duration_s={sim_s}", "--set", "run.lockstep=false",
                  "--set", f'agent.exchange="{exchange}"'],
                 capture_output=True, text=True, timeout=900,
@@ -48,5 +49,6 @@ def run(
         )
         out_rows.append({"robots": n, "exchange": resolved, **s})
     print_fn("(missed ticks: the sim ran late, or some robot's command for the tick was not in by its end;")
-    print_fn(" CPU/robot includes start-up; l2 err: trusted estimates against lambda2 of the agents' own A_ij)")
+    print_fn(" CPU/robot includes start-up; l2 err: trusted estimates against lambda2 of the agents' own A_ij;")
+    print_fn(" no recorder: it is a viewer's tool, and it costs about 12% of a core in real time)")
     return out_rows
