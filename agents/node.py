@@ -512,9 +512,9 @@ class AgentNode:
                 self.frontier = _GoalSlot(Goal(target.x_m, target.y_m, self.cfg.explore.hold_s), frontier=True)
             return
         goal = self.goal
-        if goal is None and not self.realm.needs_field:
+        if goal is None and not self.realm.rejoining:
             # Nothing to plan for: without a goal the field serves only a lost robot's rejoin
-            # and a pulled one's close-up (replanned the tick that starts). Growing it every 10 ticks on every follower
+            # (replanned the tick it gets lost). Growing it every 10 ticks on every follower
             # cost 11-25 ms each time (measured; most of a follower's real-time budget).
             return
         self.nav.replan(self.tick, self.position, (goal.x_m, goal.y_m) if goal is not None else None)

@@ -261,44 +261,20 @@ class RealmControl:
         return kept
 
     def _close_up(self, parent: FloatArray) -> FloatArray | None:
-        """Pulled by the parent (its step would break our edge): toward it, down to ``CLOSE_UP_M``.
+        """Pulled by the parent (its step would break our edge): straight toward it.
 
-        Straight if the way is clear, else along the map's plan to it (a parent in the
-        corridor pulling a child in a room: the straight line grazed the door jamb, the
-        child stayed, and the whole chain waited for ever; measured). None otherwise.
+        Down to ``CLOSE_UP_M`` between the discs, if the way is clear; None otherwise.
         """
         p = self.node.position
         assert p is not None
-        left = float(np.linalg.norm(parent - p)) - (2 * self.node.cfg.robots.radius_m + CLOSE_UP_M)
-        if left <= 0.0:
-            return None
-        target = parent
-        if segment_clearance(self.node.obstacles, p, parent) < self.node.cfg.robots.radius_m:
-            nav = self.node.nav
-            if nav is None or not nav.field_fresh(self.node.tick):
-                return None
-            plan = nav.planner.path_to(parent, 1.0)
-            if plan is None or plan.points.shape[0] < 2:
-                return None
-            target = waypoint(nav.planner, p, plan, self.node.cfg.planner.lookahead_m)
-        delta = target - p
+        delta = parent - p
         d = float(np.linalg.norm(delta))
-        if d < 1e-6:
+        gap = 2 * self.node.cfg.robots.radius_m + CLOSE_UP_M
+        if d <= gap or segment_clearance(self.node.obstacles, p, parent) < self.node.cfg.robots.radius_m:
             return None
-        speed = min(self.node.cfg.agent.follow_speed_mps, left / self.node.cfg.run.dt_s, d / self.node.cfg.run.dt_s)
+        speed = min(self.node.cfg.agent.follow_speed_mps, (d - gap) / self.node.cfg.run.dt_s)
         out: FloatArray = delta / d * speed
         return out
-
-    @property
-    def pulled(self) -> bool:
-        """The parent asks this robot to close up (its last state's ``pull``)."""
-        peers = self.node.fresh_peers()
-        return self.parent in peers and peers[self.parent].state.pull == self.node.robot_id
-
-    @property
-    def needs_field(self) -> bool:
-        """A robot without a goal of its own needs the planner's field: lost, or pulled."""
-        return self.rejoining or self.pulled
 
     @property
     def rejoining(self) -> bool:
