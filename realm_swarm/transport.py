@@ -23,6 +23,9 @@ from realm_swarm.config import ZenohConfig
 
 log = logging.getLogger("realm.transport")
 
+HANDSHAKE_TIMEOUT_MS = 2000
+"""Zenoh link open/accept timeout [ms] (``zenoh_config``)."""
+
 
 @dataclass(frozen=True)
 class Inbound:
@@ -52,6 +55,11 @@ def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: lis
         conf.insert_json5("connect/endpoints", json.dumps(endpoints_connect))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
+    # A link handshake that stalls (the other end just resumed from a freeze, or dropped the
+    # half-open link) is abandoned after this long and retried; zenoh's 10 s default made a
+    # resumed robot rejoin 20 s late (seen in the freeze test).
+    conf.insert_json5("transport/unicast/open_timeout", str(HANDSHAKE_TIMEOUT_MS))
+    conf.insert_json5("transport/unicast/accept_timeout", str(HANDSHAKE_TIMEOUT_MS))
     if cfg.mode == "client":
         # A client gives up at once when its router is not up yet; keep trying for a while.
         conf.insert_json5("connect/timeout_ms", "30000")
