@@ -85,6 +85,8 @@ class AgentNode:
         self.row: EdgeRow | None = None
         self.row_ids: list[int] = []
         self.invalid_messages = 0
+        self.replayed = 0
+        """Neighbour states dropped because a newer (or the same) one of that robot was already held."""
         self.last_uc = np.zeros(2)
         self.last_un = np.zeros(2)
         self.step_ms = 0.0
@@ -159,10 +161,12 @@ class AgentNode:
         if state.robot_id == self.robot_id or state.robot_id not in self.alive:
             return
         old = self.peers.get(state.robot_id)
+        if old is not None and old.state.tick >= state.tick:
+            # A replay, a duplicate or overtaken by a newer state (jittered radio): never used.
+            self.replayed += 1
+            return
         if state.est is not None and state.est.epoch == self.estimator.epoch:
             self.peer_est[(state.robot_id, state.est.round)] = state.est
-        if old is not None and old.state.tick > state.tick:
-            return
         self.peers[state.robot_id] = _Peer(state, state.visible_region(), state.tick)
         self.team.merge(state.team_records(), skip=self.robot_id)
 
@@ -436,8 +440,13 @@ class AgentNode:
             self.invalid_messages, 0, self.goals_reached + self.frontiers_reached,
             self.goals_total + self.frontiers_reached + (self.frontier is not None), self._goals_left(),
             self.realm.guard_refusals, self.explore_state(), self.goals_unreachable,
+            replayed=self.replayed, peer_age_s=self.peer_ages(),
         )
         return cmd, tel
+
+    def peer_ages(self) -> dict[int, float]:
+        """Age [s, sim time] of each neighbour state this tick's command could use (the fresh ones)."""
+        return {j: round(max(self.t_s - p.state.t_s, 0.0), 6) for j, p in sorted(self.fresh_peers().items())}
 
     def _goals_left(self) -> int:
         """Operator goals still to reach and hold, plus one while exploration is not done."""

@@ -146,26 +146,46 @@ class AgentRunner:
             elif key.topic == "scan":
                 self.pending.scan = Scan.from_bytes(item.payload)
             elif key.topic in ("state", "est", "map") and key.robot_id != self.me:
+                if self.cfg.radio.filter and self.node.radio.delays(key.robot_id):
+                    self.node.radio.offer(key.robot_id, item, time.monotonic())  # handled when due (drain)
+                    return
                 if not self.node.admits(key.robot_id):
                     return
-                if key.topic == "map":
-                    delta = MapDelta.from_bytes(item.payload)
-                    if delta.robot_id != key.robot_id:
-                        raise DecodeError(f"map from robot {delta.robot_id} on robot {key.robot_id}'s key")
-                    self.node.on_map(delta)
-                elif key.topic == "state":
-                    state = State.from_bytes(item.payload)
-                    if state.robot_id != key.robot_id:
-                        raise DecodeError(f"state for robot {state.robot_id} on robot {key.robot_id}'s key")
-                    self.pending.states[state.robot_id] = state
-                    self.node.on_state(state)
-                else:
-                    est = Est.from_bytes(item.payload)
-                    if est.vars.robot_id != key.robot_id:
-                        raise DecodeError(f"est for robot {est.vars.robot_id} on robot {key.robot_id}'s key")
-                    self.pending.est[(est.vars.robot_id, est.vars.round)] = est
+                self._peer_message(key, item)
         except (ValueError, DecodeError) as exc:
             self._reject(f"{item.key}: {exc}")
+
+    def _peer_message(self, key: keys.RobotKey, item: Inbound) -> None:
+        """A neighbour's state, estimator round or map delta that got past the radio."""
+        if key.topic == "map":
+            delta = MapDelta.from_bytes(item.payload)
+            if delta.robot_id != key.robot_id:
+                raise DecodeError(f"map from robot {delta.robot_id} on robot {key.robot_id}'s key")
+            self.node.on_map(delta)
+        elif key.topic == "state":
+            state = State.from_bytes(item.payload)
+            if state.robot_id != key.robot_id:
+                raise DecodeError(f"state for robot {state.robot_id} on robot {key.robot_id}'s key")
+            held = self.pending.states.get(state.robot_id)
+            if held is None or held.tick <= state.tick:  # a jittered radio can deliver out of order
+                self.pending.states[state.robot_id] = state
+            self.node.on_state(state)
+        else:
+            est = Est.from_bytes(item.payload)
+            if est.vars.robot_id != key.robot_id:
+                raise DecodeError(f"est for robot {est.vars.robot_id} on robot {key.robot_id}'s key")
+            self.pending.est[(est.vars.robot_id, est.vars.round)] = est
+
+    def _release_delayed(self) -> bool:
+        """Handle the delayed peer messages now due (simulated radio delay); True if there were any."""
+        released = self.node.radio.release(time.monotonic())
+        for item in released:
+            if isinstance(item, Inbound):
+                try:
+                    self._peer_message(keys.parse_robot(item.key), item)
+                except (ValueError, DecodeError) as exc:
+                    self._reject(f"{item.key}: {exc}")
+        return bool(released)
 
     def drain(self, timeout_s: float) -> None:
         """Handle everything queued, waiting up to ``timeout_s`` for the first item."""
@@ -175,6 +195,14 @@ class AgentRunner:
                 q.reply.put(self.goal_verdict(q.payload))
             except queue.Empty:
                 break
+        if self.node.radio.next_due() is not None:
+            # Delayed messages: return as soon as some were handled, never wait past the next one's time.
+            released = self._release_delayed()
+            nxt = self.node.radio.next_due()
+            if released:
+                timeout_s = 0.0
+            elif nxt is not None:
+                timeout_s = min(timeout_s, nxt - time.monotonic())
         self.bus.drain(self.handle, timeout_s)
 
     def _expected_peers(self) -> set[int]:

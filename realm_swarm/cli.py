@@ -15,6 +15,7 @@ from types import FrameType
 
 from realm_swarm import __version__
 from realm_swarm.config import Config, ConfigError, load_config
+from realm_swarm.faults import FAULT_HELP, fault_overrides
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -53,12 +54,21 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                         help="Zenoh endpoint to listen on (repeatable)")
     parser.add_argument("--mode", choices=("peer", "client", "router"), help="Zenoh session mode")
+    parser.add_argument("--fault", action="append", default=[], metavar="SPEC", help=FAULT_HELP)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def all_overrides(args: argparse.Namespace) -> list[str]:
+    """``--set`` items followed by those ``--fault`` specs stand for (ConfigError on a bad spec)."""
+    try:
+        return list(args.overrides) + fault_overrides(list(getattr(args, "fault", [])))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def resolve_config(args: argparse.Namespace, extra: list[str] | None = None) -> Config:
     """Load ``args.config`` with ``--set`` and the Zenoh arguments applied."""
-    overrides = list(extra or []) + list(args.overrides)
+    overrides = list(extra or []) + all_overrides(args)
     if args.connect is not None:
         overrides.append(f"zenoh.connect={json.dumps(args.connect)}")
     if args.listen is not None:
@@ -160,7 +170,7 @@ def _launch(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     from realm_swarm.progress import Progress
 
-    code = launch.main(cfg, args.config, list(args.overrides), out, args.lockstep, _stop_on_signals(),
+    code = launch.main(cfg, args.config, all_overrides(args), out, args.lockstep, _stop_on_signals(),
                        record=not args.no_record, plots=not args.no_plots,
                        progress=None if args.quiet else Progress("run", sys.stderr, args.progress_every),
                        mavlink_port=args.mavlink)

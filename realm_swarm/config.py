@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from realm_swarm.edges import EdgeParams
+from realm_swarm.faults import FaultsConfig
 from realm_swarm.keys import check_swarm
 
 
@@ -111,12 +112,13 @@ class LidarConfig:
 
 @dataclass(frozen=True)
 class LinkOverride:
-    """Loss and delay for one pair of robots."""
+    """Loss, delay and delay jitter for one pair of robots."""
 
     a: int
     b: int
     loss: float = 0.0
     delay_s: float = 0.0
+    jitter_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -129,10 +131,12 @@ class RadioConfig:
     loss: float = 0.0
     """Default per-message loss probability on a link."""
     delay_s: float = 0.0
-    """Default added delay per link [s]."""
+    """Default added delay per link [s, wall]."""
     filter: bool = True
     """Agents drop messages from peers the sim says are unlinked (simulation only)."""
     link: list[LinkOverride] = field(default_factory=list)
+    jitter_s: float = 0.0
+    """Default delay jitter per link [s]: each message's delay is uniform in delay_s +/- jitter_s (>= 0)."""
 
     def __post_init__(self) -> None:
         _positive("radio.comm_range_m", self.comm_range_m)
@@ -140,8 +144,9 @@ class RadioConfig:
         for name, value in losses:
             if not 0.0 <= value <= 1.0:
                 raise ConfigError(f"{name}: must be in [0, 1], got {value}")
-        delays = [("radio.delay_s", self.delay_s)]
+        delays = [("radio.delay_s", self.delay_s), ("radio.jitter_s", self.jitter_s)]
         delays += [(f"radio.link[{k}].delay_s", o.delay_s) for k, o in enumerate(self.link)]
+        delays += [(f"radio.link[{k}].jitter_s", o.jitter_s) for k, o in enumerate(self.link)]
         for name, value in delays:
             if not 0.0 <= value <= 60.0:  # the Links decoder accepts delays in [0, 60] s
                 raise ConfigError(f"{name}: must be in [0, 60] s, got {value}")
@@ -454,8 +459,10 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     explore: ExploreConfig = field(default_factory=ExploreConfig)
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
 
     def __post_init__(self) -> None:
+        self.faults.check_team(self.robots.count)
         if self.explore.enabled and not (self.mapping.enabled and self.planner.enabled):
             raise ConfigError("explore.enabled needs mapping.enabled and planner.enabled")
         if self.planner.enabled and not self.mapping.enabled:
@@ -506,7 +513,10 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 
 
 def _apply_override(data: dict[str, Any], item: str) -> None:
+    """``section.key=value`` sets; ``section.key+=[...]`` appends to a list (e.g. ``faults.signal``)."""
     key, sep, text = item.partition("=")
+    append = key.endswith("+")
+    key = key[:-1] if append else key
     parts = key.strip().split(".")
     if not sep or len(parts) != 2 or not all(parts):
         raise ConfigError(f"--set {item!r}: expected section.key=value")
@@ -517,6 +527,11 @@ def _apply_override(data: dict[str, Any], item: str) -> None:
     section = data.setdefault(parts[0], {})
     if not isinstance(section, dict):
         raise ConfigError(f"--set {item!r}: {parts[0]} is not a section")
+    if append:
+        old = section.get(parts[1], [])
+        if not isinstance(value, list) or not isinstance(old, list):
+            raise ConfigError(f"--set {item!r}: += appends a list to a list")
+        value = old + value
     section[parts[1]] = value
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import IO
 
 from realm_swarm.config import Config
+from realm_swarm.fault_schedule import SignalSchedule
 from realm_swarm.progress import MetricsTail, Progress, snapshot_from_record
 
 log = logging.getLogger("realm.launch")
@@ -155,9 +156,12 @@ def main(
     duration = cfg.run.duration_s if cfg.run.duration_s > 0 else None
     goals_total = len(cfg.agent.goals) or None
     rec_cpu: float | None = None
+    faults = SignalSchedule.from_config(cfg.faults)
+    sim_t: float | None = None
     try:
         while sim.poll() is None:
-            if stop.wait(0.2):
+            # Scheduled faults go by sim time, read from metrics.jsonl: look often while some are due.
+            if stop.wait(0.02 if faults.pending else 0.2):
                 log.info("stopping on request")
                 _stop(sim, "sim")
                 break
@@ -165,10 +169,23 @@ def main(
                 if proc.poll() is not None and i not in reported:
                     reported.add(i)
                     log.warning("robot %d exited with code %s (see logs/agent%d.out)", i, proc.returncode, i)
-            if progress is not None and (rec := tail.last()) is not None:
-                progress.update(snapshot_from_record(rec, duration, goals_total))
+            if (rec := tail.last()) is not None:
+                sim_t = float(rec.get("t", 0.0))
+                if progress is not None:
+                    progress.update(snapshot_from_record(rec, duration, goals_total))
+            for due in faults.due(sim_t):
+                proc = agents[due.robot]
+                delivered = proc.poll() is None
+                if delivered:
+                    proc.send_signal(due.signum)
+                log.warning("fault: %s robot %d at t=%.2fs (scheduled %.2fs)%s", due.action, due.robot,
+                            sim_t or 0.0, due.at_s, "" if delivered else ": its process had already exited")
+                faults.sent(due, sim_t or 0.0, time.monotonic() - started, delivered)
     finally:
         elapsed = time.monotonic() - started
+        for i in sorted(faults.stopped):  # a stopped process cannot act on SIGINT
+            if agents[i].poll() is None:
+                agents[i].send_signal(signal.SIGCONT)
         cpu = {i: cpu_seconds(p.pid) for i, p in agents.items()}
         _stop(sim, "sim")
         for i, proc in agents.items():
@@ -191,6 +208,12 @@ def main(
         return 1
     summary = json.loads(summary_path.read_text())
     summary["robot_exit_codes"] = {str(i): p.returncode for i, p in agents.items()}
+    summary["faults"] = {
+        "signals": faults.events,
+        "signals_not_sent": [{"robot": d.robot, "action": d.action, "at_s": d.at_s} for d in faults.pending],
+        "partitions": [{"groups": p.groups, "from_s": p.from_s, "until_s": p.until_s} for p in cfg.faults.partition],
+        "radio": {"loss": cfg.radio.loss, "delay_s": cfg.radio.delay_s, "jitter_s": cfg.radio.jitter_s},
+    }
     summary["wall_time_s"] = round(elapsed, 3)
     known = [c for c in cpu.values() if c is not None]
     summary["robot_cpu_fraction_mean"] = round(sum(known) / len(known) / elapsed, 4) if known and elapsed else None

@@ -188,12 +188,14 @@ class Clock:
 
 @dataclass(frozen=True)
 class Link:
-    """A radio link between robots ``a`` < ``b`` with its loss probability and added delay [s]."""
+    """A radio link between robots ``a`` < ``b``: loss probability, added delay [s] and its jitter [s]."""
 
     a: int
     b: int
     loss: float = 0.0
     delay_s: float = 0.0
+    jitter_s: float = 0.0
+    """Each message's delay is uniform in ``delay_s`` +/- ``jitter_s`` (never below 0)."""
 
 
 @dataclass(frozen=True)
@@ -208,7 +210,7 @@ class Links:
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        rows = [[link.a, link.b, link.loss, link.delay_s] for link in self.links]
+        rows = [[link.a, link.b, link.loss, link.delay_s, link.jitter_s] for link in self.links]
         return pack(self.KIND, {"tick": self.tick, "t_s": self.t_s, "model": self.model, "links": rows})
 
     @classmethod
@@ -221,16 +223,18 @@ class Links:
             raise DecodeError(f"{k}.links: expected a list of at most {MAX_ROBOTS * 64} links")
         links = []
         for n, row in enumerate(rows):
-            if not isinstance(row, list) or len(row) != 4:
-                raise DecodeError(f"{k}.links[{n}]: expected [a, b, loss, delay_s]")
-            item = dict(zip(("a", "b", "loss", "delay_s"), row, strict=True))
+            # Rows without jitter_s come from senders before jitter existed.
+            if not isinstance(row, list) or len(row) not in (4, 5):
+                raise DecodeError(f"{k}.links[{n}]: expected [a, b, loss, delay_s, jitter_s]")
+            item = dict(zip(("a", "b", "loss", "delay_s", "jitter_s"), [*row, 0.0][:5], strict=True))
             a = get_int(f"{k}.links[{n}]", item, "a", 0, MAX_ROBOTS - 1)
             b = get_int(f"{k}.links[{n}]", item, "b", 0, MAX_ROBOTS - 1)
             if a == b:
                 raise DecodeError(f"{k}.links[{n}]: a robot cannot link to itself")
             loss = get_float(f"{k}.links[{n}]", item, "loss", 0.0, 1.0)
             delay = get_float(f"{k}.links[{n}]", item, "delay_s", 0.0, 60.0)
-            links.append(Link(min(a, b), max(a, b), loss, delay))
+            jitter = get_float(f"{k}.links[{n}]", item, "jitter_s", 0.0, 60.0)
+            links.append(Link(min(a, b), max(a, b), loss, delay, jitter))
         tick, t_s = get_int(k, d, "tick", 0, MAX_TICK), get_float(k, d, "t_s", 0.0)
         model = get_str(k, d, "model", 32)
         if model not in RADIO_MODELS:

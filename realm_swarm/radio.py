@@ -36,23 +36,33 @@ class RadioFilter(Generic[T]):
     self_id: int
     rng: np.random.Generator
     stats: RadioStats = field(default_factory=RadioStats)
-    _links: dict[int, tuple[float, float]] | None = None
+    _links: dict[int, tuple[float, float, float]] | None = None
+    """Per linked peer: (loss, delay [s], jitter [s])."""
     _queue: list[tuple[float, int, T]] = field(default_factory=list)
     _seq: itertools.count[int] = field(default_factory=itertools.count)
 
     def update(self, links: Links) -> None:
         """Replace the link table with the sim's latest."""
-        table: dict[int, tuple[float, float]] = {}
+        table: dict[int, tuple[float, float, float]] = {}
         for link in links.links:
             if link.a == self.self_id:
-                table[link.b] = (link.loss, link.delay_s)
+                table[link.b] = (link.loss, link.delay_s, link.jitter_s)
             elif link.b == self.self_id:
-                table[link.a] = (link.loss, link.delay_s)
+                table[link.a] = (link.loss, link.delay_s, link.jitter_s)
         self._links = table
 
     def linked(self, peer: int) -> bool:
         """Whether ``peer`` is currently linked to this robot."""
         return self._links is not None and peer in self._links
+
+    def delays(self, peer: int) -> bool:
+        """Whether the link to ``peer`` delays messages (then use ``offer``/``release``, not ``admit``)."""
+        params = self._links.get(peer) if self._links is not None else None
+        return params is not None and (params[1] > 0.0 or params[2] > 0.0)
+
+    def next_due(self) -> float | None:
+        """When the earliest queued item is due [s, the clock of ``offer``], None if none is queued."""
+        return self._queue[0][0] if self._queue else None
 
     def admit(self, peer: int) -> bool:
         """Immediate verdict on one message from ``peer`` (linked and not lost); delays ignored."""
@@ -78,14 +88,17 @@ class RadioFilter(Generic[T]):
         if params is None:
             self.stats.unlinked += 1
             return
-        loss, delay = params
+        loss, delay, jitter = params
         if loss > 0.0 and self.rng.random() < loss:
             self.stats.lost += 1
             return
+        if jitter > 0.0:
+            # Uniform in delay +/- jitter, never negative: jittered messages can overtake each other.
+            delay = max(delay + jitter * (2.0 * self.rng.random() - 1.0), 0.0)
         heapq.heappush(self._queue, (now_s + delay, next(self._seq), item))
 
     def release(self, now_s: float) -> list[T]:
-        """Items whose delay has passed, in arrival order."""
+        """Items whose delay has passed, in order of release time (arrival order for equal delays)."""
         out: list[T] = []
         while self._queue and self._queue[0][0] <= now_s:
             out.append(heapq.heappop(self._queue)[2])

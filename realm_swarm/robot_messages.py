@@ -382,12 +382,17 @@ class Telemetry:
     """MAVLink vehicle: times so far the vehicle's HEARTBEAT stopped for ``mavlink.link_timeout_s``."""
     holding: bool = False
     """MAVLink vehicle: the adapter is holding (zero velocity) instead of flying the command."""
+    replayed: int = 0
+    """Neighbour states dropped so far as replays, duplicates or overtaken by a newer one."""
+    peer_age_s: dict[int, float] = field(default_factory=dict)
+    """Age [s, sim time] of each neighbour state the tick's command could use (at most ``agent.stale_s``)."""
 
     def to_bytes(self) -> bytes:
         """Encode."""
         body: dict[str, Any] = field_map(self)
         body["row"] = {str(j): float(a) for j, a in self.row.items()}
         body["beta"] = {str(j): float(b) for j, b in self.beta.items()}
+        body["peer_age_s"] = {str(j): float(a) for j, a in self.peer_age_s.items()}
         return pack(self.KIND, body)
 
     @classmethod
@@ -396,8 +401,8 @@ class Telemetry:
         d = unpack(cls.KIND, payload)
         k = cls.KIND
         maps = {}
-        for name in ("row", "beta"):
-            raw = d.get(name)
+        for name in ("row", "beta", "peer_age_s"):
+            raw = d.get(name, {}) if name == "peer_age_s" else d.get(name)  # peer_age_s: optional (newer)
             if not isinstance(raw, dict) or len(raw) > MAX_ROBOTS:
                 raise DecodeError(f"{k}.{name}: expected a map of at most {MAX_ROBOTS} entries")
             out: dict[int, float] = {}
@@ -436,7 +441,16 @@ class Telemetry:
             get_int(k, d, "failsafe_holds", 0) if "failsafe_holds" in d else 0,
             get_int(k, d, "link_losses", 0) if "link_losses" in d else 0,
             get_bool(k, d, "holding") if "holding" in d else False,
+            # Added with fault injection: optional too.
+            get_int(k, d, "replayed", 0) if "replayed" in d else 0,
+            _ages(k, maps["peer_age_s"]),
         )
+
+
+def _ages(k: str, ages: dict[int, float]) -> dict[int, float]:
+    if any(not 0.0 <= a <= 1e9 for a in ages.values()):
+        raise DecodeError(f"{k}.peer_age_s: ages must be in [0, 1e9] s")
+    return ages
 
 
 def _explore(k: str, d: dict[str, Any]) -> str:

@@ -37,6 +37,9 @@ class AgentReports:
         self.invalid: dict[int, int] = {}
         self.explore: dict[int, str] = {}
         self.unreachable: dict[int, int] = {}
+        self.replayed: dict[int, int] = {}
+        self.peer_age_max_s = 0.0
+        """Oldest neighbour state any robot's command could use in the run [s, sim time]."""
         self.failsafe: dict[int, tuple[int, int]] = {}
         """MAVLink robots: (failsafe holds, link losses) so far."""
 
@@ -52,6 +55,7 @@ class AgentReports:
         self.explore[tel.robot_id] = tel.explore
         self.unreachable[tel.robot_id] = tel.goals_unreachable
         self.failsafe[tel.robot_id] = (tel.failsafe_holds, tel.link_losses)
+        self.replayed[tel.robot_id] = tel.replayed
 
     def all_goals_done(self, robots: int) -> bool:
         """Every robot has reported and has nothing left: goals (it had some) or exploration (done)."""
@@ -88,7 +92,9 @@ class AgentReports:
             "goals_reached": sum(t.goals_reached for t in tels.values()) if tels else None,
             "goals_total": sum(t.goals_total for t in tels.values()) if tels else None,
             "false_edges": 0,
+            "peer_age_s": {str(i): {str(j): a for j, a in t.peer_age_s.items()} for i, t in sorted(tels.items())},
         }
+        self.peer_age_max_s = max([self.peer_age_max_s, *(a for t in tels.values() for a in t.peer_age_s.values())])
         if not tels:
             return out
         ids = sorted(tels)
@@ -139,4 +145,6 @@ class AgentReports:
             "goals_unreachable": sum(self.unreachable.values()),
             "failsafe_holds": sum(h for h, _ in self.failsafe.values()),
             "link_losses": sum(n for _, n in self.failsafe.values()),
+            "replayed_messages": sum(self.replayed.values()),
+            "peer_age_max_s": self.peer_age_max_s,
         }

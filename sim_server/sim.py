@@ -105,7 +105,9 @@ class Simulator:
                     f"radio.link[{k}]: a={o.a}, b={o.b} must be two different robots in [0, {cfg.robots.count})"
                 )
         overrides = {(min(o.a, o.b), max(o.a, o.b)): o for o in cfg.radio.link}
-        self._link_params = {k: (o.loss, o.delay_s) for k, o in overrides.items()}
+        self._link_params = {k: (o.loss, o.delay_s, o.jitter_s) for k, o in overrides.items()}
+        r = cfg.radio
+        self._default_link = (r.loss, r.delay_s, r.jitter_s)
 
     @property
     def t_s(self) -> float:
@@ -123,9 +125,13 @@ class Simulator:
         )
 
     def links(self, truth: Truth) -> tuple[Link, ...]:
-        """Radio links under the configured model, with per-link loss and delay."""
+        """Radio links under the configured model, with per-link loss, delay and jitter.
+
+        A ``faults.partition`` active now cuts every link between its groups.
+        """
         n = self.positions.shape[0]
         model = self.cfg.radio.model
+        faults = self.cfg.faults
         out = []
         for i in range(n):
             for j in range(i + 1, n):
@@ -133,8 +139,9 @@ class Simulator:
                     continue
                 if model == "range+los" and not truth.los[i, j]:
                     continue
-                loss, delay = self._link_params.get((i, j), (self.cfg.radio.loss, self.cfg.radio.delay_s))
-                out.append(Link(i, j, loss, delay))
+                if faults.partition and faults.partitioned(i, j, self.t_s):
+                    continue
+                out.append(Link(i, j, *self._link_params.get((i, j), self._default_link)))
         return tuple(out)
 
     def advance(self, velocities: Points, yaw_rates: FloatArray) -> None:

@@ -346,8 +346,11 @@ def test_scan_hit_mask_must_match_beam_count() -> None:
     ("row", "pattern"),
     [
         ([3, 3, 0.0, 0.0], r"links\.links\[1\]: a robot cannot link to itself"),
-        ([0, 1, 0.0], r"links\.links\[1\]: expected \[a, b, loss, delay_s\]"),
-        ({"a": 0, "b": 1}, r"links\.links\[1\]: expected \[a, b, loss, delay_s\]"),
+        ([0, 1, 0.0], r"links\.links\[1\]: expected \[a, b, loss, delay_s, jitter_s\]"),
+        ([0, 1, 0.0, 0.0, 0.0, 0.0], r"links\.links\[1\]: expected \[a, b, loss, delay_s, jitter_s\]"),
+        ({"a": 0, "b": 1}, r"links\.links\[1\]: expected \[a, b, loss, delay_s, jitter_s\]"),
+        ([0, 1, 0.0, 0.0, -0.01], r"links\.links\[1\]\.jitter_s: -0.01 outside"),
+        ([0, 1, 0.0, 0.0, math.nan], r"links\.links\[1\]\.jitter_s: must be finite"),
         ([0, MAX_ROBOTS, 0.0, 0.0], r"links\.links\[1\]\.b: 1024 outside"),
         ([-1, 2, 0.0, 0.0], r"links\.links\[1\]\.a: -1 outside"),
         ([0, True, 0.0, 0.0], r"links\.links\[1\]\.b: expected an integer, got True"),
