@@ -7,6 +7,7 @@ the signals it returns; the events it records go into ``summary.json`` (``faults
 from __future__ import annotations
 
 import signal
+import time
 from dataclasses import dataclass, field
 
 from realm_swarm.faults import FaultsConfig
@@ -35,7 +36,7 @@ class SignalSchedule:
 
     pending: list[Due] = field(default_factory=list)
     events: list[dict[str, object]] = field(default_factory=list)
-    """What was sent: robot, action, scheduled and observed sim time [s], wall time since launch [s]."""
+    """What was sent: robot, action, scheduled and observed sim time [s], wall time since launch [s], Unix time."""
     stopped: set[int] = field(default_factory=set)
     """Robots whose process is SIGSTOPped now."""
 
@@ -66,5 +67,5 @@ class SignalSchedule:
             self.stopped.discard(due.robot)
         self.events.append({
             "robot": due.robot, "action": due.action, "at_s": due.at_s, "sim_t_s": round(sim_t_s, 6),
-            "wall_s": round(wall_s, 3), "delivered": delivered,
+            "wall_s": round(wall_s, 3), "unix_s": round(time.time(), 3), "delivered": delivered,
         })

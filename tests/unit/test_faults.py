@@ -192,5 +192,6 @@ def test_signal_schedule_orders_events_and_adds_the_cont_of_a_timed_stop() -> No
     sched.sent(cont, 100.0, 3.0, True)
     assert sched.stopped == set() and not sched.pending
     assert [e["action"] for e in sched.events] == ["kill", "stop", "cont"]
-    assert sched.events[1] == {"robot": 2, "action": "stop", "at_s": 10.0, "sim_t_s": 10.05, "wall_s": 2.0,
-                               "delivered": True}
+    assert sched.events[1]["unix_s"] > 1e9
+    assert {k: v for k, v in sched.events[1].items() if k != "unix_s"} == {
+        "robot": 2, "action": "stop", "at_s": 10.0, "sim_t_s": 10.05, "wall_s": 2.0, "delivered": True}

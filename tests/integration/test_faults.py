@@ -1,0 +1,90 @@
+"""Scheduled process faults in real launches: a SIGKILLed robot is dropped, a SIGSTOPped one rejoins."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import uuid
+from datetime import datetime
+from pathlib import Path
+
+from realm_swarm.fault_metrics import max_peer_age_s, reconvergence_s, team_connected
+from tests.integration.procs import ROOT
+
+
+def _launch(tmp: Path, scenario: str, *args: str) -> tuple[dict, list[dict]]:
+    cfg = tmp / "scenario.toml"
+    cfg.write_text(f'[run]\nswarm = "t{uuid.uuid4().hex[:8]}"\n' + scenario, encoding="utf-8")
+    out = tmp / "run"
+    # realm launch tears its own processes down (SIGINT, then SIGKILL) however the run ends.
+    done = subprocess.run(
+        [sys.executable, "-m", "realm_swarm.cli", "launch", str(cfg), "--out", str(out), "--no-record",
+         "--no-plots", "--quiet", *args],
+        cwd=ROOT, capture_output=True, text=True, timeout=240,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    return summary, [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def _log_times(path: Path, text: str) -> list[float]:
+    """Unix times of the log lines of ``path`` that contain ``text``."""
+    return [
+        datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+        for line in path.read_text().splitlines() if text in line
+    ]
+
+
+GOAL = "[[agent.goals]]\nrobot = 0\nx = 6.0\ny = 5.0\n"
+
+
+def test_six_robots_one_sigkilled_the_others_drop_it_reconverge_and_stay_connected(tmp_path):
+    summary, lines = _launch(
+        tmp_path, "duration_s = 7.0\nstop_when_done = false\n[robots]\ncount = 6\n" + GOAL
+        + '[[faults.signal]]\nrobot = 5\nat_s = 3.0\naction = "kill"\n', "--lockstep",
+    )
+    (event,) = summary["faults"]["signals"]
+    assert event["action"] == "kill" and event["delivered"] and abs(event["sim_t_s"] - 3.0) < 0.25
+    assert summary["robot_exit_codes"] == {"0": 0, "1": 0, "2": 0, "3": 0, "4": 0, "5": -9}
+    assert [e["robot"] for e in summary["robots_lost"]] == [5]
+    assert summary["collisions"] == 0 and summary["status"] == "completed"
+    # Every other robot drops it within 2 s of wall time (the Zenoh lease is 1 s).
+    logs = tmp_path / "run" / "logs"
+    for i in range(5):
+        gone = _log_times(logs / f"agent{i}.out", "robot 5 is gone")
+        assert gone and gone[0] - event["unix_s"] < 2.0, (i, gone, event)
+    # ...and within 2 s of sim time its estimate no longer counts, theirs re-converge (5 %)...
+    kill_t = event["sim_t_s"]
+    after = [r for r in lines if r["t"] > kill_t + 2.0]
+    assert after and all(set(r["lambda2_est"]) == {"0", "1", "2", "3", "4"} for r in after)
+    settle = reconvergence_s(lines, kill_t, range(5), rel_tol=0.05)
+    assert settle is not None and settle <= 2.0, settle
+    # ...and the remaining team stays truly connected on every tick.
+    assert all(team_connected(r, range(5)) for r in lines)
+
+
+def test_a_robot_sigstopped_for_3s_is_not_used_stale_and_rejoins(tmp_path):
+    # Real time: the others keep ticking while robot 3 is frozen, so its last state ages.
+    # agent.stale_s = 0.5 s is below the 1 s Zenoh lease: the age limit, not liveliness, must stop its use.
+    summary, lines = _launch(
+        tmp_path, "duration_s = 10.0\nstop_when_done = false\n[robots]\ncount = 4\n[agent]\nstale_s = 0.5\n"
+        + GOAL
+        + '[[faults.signal]]\nrobot = 3\nat_s = 2.0\naction = "stop"\nfor_s = 3.0\n',
+    )
+    stop, cont = summary["faults"]["signals"]
+    assert (stop["action"], cont["action"]) == ("stop", "cont") and stop["delivered"] and cont["delivered"]
+    assert 2.5 <= cont["wall_s"] - stop["wall_s"] <= 4.0  # real time: 3 s of sim time is about 3 s frozen
+    assert summary["robot_exit_codes"] == {"0": 0, "1": 0, "2": 0, "3": 0}
+    assert summary["collisions"] == 0 and summary["status"] == "completed"
+    # No robot's command could use robot 3's state when it was older than the age limit.
+    assert max_peer_age_s(lines, 3) <= 0.5 + 1e-6
+    assert summary["peer_age_max_s"] <= 0.5 + 1e-6
+    frozen = [r for r in lines if stop["sim_t_s"] + 1.0 <= r["t"] < cont["sim_t_s"]]
+    assert frozen and all("3" not in r["lambda2_est"] for r in frozen)
+    assert all(not any("3" in ages for ages in r["peer_age_s"].values()) for r in frozen)
+    # It rejoins: reports again, and the others use its (fresh) state again.
+    back = [r for r in lines if r["t"] >= cont["sim_t_s"] + 2.0]
+    assert back and all("3" in r["lambda2_est"] for r in back)
+    assert all(any("3" in ages for ages in r["peer_age_s"].values()) for r in back)
+    assert all(r["trusted"].get("3") for r in back[-5:])
