@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint bench demo demo-mavlink docs-picture clean
+.PHONY: test lint fuzz bench demo demo-mavlink docs-picture clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -19,6 +19,12 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/pytest
+
+# Nightly-size fuzzing: every fuzz test at 10,000 examples (tests/fuzz.py); about an hour on 2 cores.
+fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=nightly $(BIN)/pytest -p no:cacheprovider --timeout 0 -k fuzz \
+		tests/unit/test_fuzz_decoders.py tests/unit/test_fuzz_agent_inputs.py tests/unit/test_messages.py \
+		tests/unit/test_robot_messages.py
 
 bench: $(STAMP)
 	$(BIN)/realm bench

@@ -8,11 +8,12 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from realm_swarm.messages import MAX_BEAMS, MAX_ROBOTS, Clock, CmdVel, Link, Links, Odom, Scan, TruthMsg
 from realm_swarm.wire import MAX_PAYLOAD_BYTES, SCHEMA_VERSION, DecodeError, f32_bytes
+from tests.fuzz import fuzz_settings
 
 MESSAGE_TYPES = (Scan, Odom, CmdVel, Clock, Links, TruthMsg)
 
@@ -513,7 +514,7 @@ def _check_decodes_or_rejects(cls: Any, payload: bytes) -> None:
         assert again == msg
 
 
-_FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+_FUZZ = fuzz_settings(200)
 
 
 @_FUZZ

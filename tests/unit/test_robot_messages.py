@@ -8,13 +8,14 @@ import math
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from realm_swarm.estimator import EstimatorVars
 from realm_swarm.robot_messages import Est, Goal, State, Telemetry
 from realm_swarm.visibility import VisibleRegion
 from realm_swarm.wire import DecodeError
+from tests.fuzz import fuzz_settings
 
 
 def region_bytes() -> bytes:
@@ -132,7 +133,7 @@ json_values = st.recursive(
 )
 
 
-@settings(max_examples=200, deadline=None)
+@fuzz_settings(200)
 @given(st.binary(max_size=300) | json_values.map(lambda v: msgpack.packb(v, use_bin_type=True)))
 def test_fuzz_every_robot_decoder_raises_only_decode_error(payload):
     for decode in (State.from_bytes, Est.from_bytes, Telemetry.from_bytes, Goal.parse):
@@ -149,7 +150,7 @@ FIELDS = {
 }
 
 
-@settings(max_examples=300, deadline=None)
+@fuzz_settings(300)
 @given(st.sampled_from(sorted(FIELDS)), st.data())
 def test_fuzz_right_header_random_fields_raise_only_decode_error(kind, data):
     body = {"v": 1, "kind": kind}

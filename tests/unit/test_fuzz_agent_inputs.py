@@ -1,0 +1,174 @@
+"""Hostile input on every key a robot subscribes to, through the agent runner's own handler (no Zenoh).
+
+Every sample is either used or counted (invalid, replayed, or dropped by the radio), the handler
+never raises, and nothing it holds goes backwards or turns invalid: the neighbour's state only
+gets newer, goals stay inside the world, the radio table comes only from valid links messages.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import msgpack
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agents.node import AgentNode
+from agents.runner import AgentRunner
+from realm_swarm import keys
+from realm_swarm.config import load_config
+from realm_swarm.messages import Link, Links
+from realm_swarm.robot_messages import Goal, State
+from realm_swarm.transport import Inbound
+from realm_swarm.wire import DecodeError
+from tests.fuzz import fuzz_settings
+from tests.unit.test_fuzz_decoders import DECODERS, VALID, _any_msgpack, _mutated_bytes, _mutated_fields
+
+SWARM = "fz"
+
+
+class _Nothing:
+    def undeclare(self) -> None:
+        pass
+
+
+class _Session:
+    def declare_queryable(self, key: str, callback: Any) -> _Nothing:
+        return _Nothing()
+
+
+class FakeBus:
+    """What ``AgentRunner`` needs of a ``Bus``: subscriptions are no-ops, puts are kept."""
+
+    def __init__(self) -> None:
+        self.session = _Session()
+        self.sent: list[tuple[str, bytes]] = []
+
+    def subscribe(self, key: str) -> None:
+        pass
+
+    def subscribe_liveliness(self, key: str) -> None:
+        pass
+
+    def declare_token(self, key: str) -> None:
+        pass
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.sent.append((key, payload))
+
+    def drain(self, handle: Any, timeout_s: float) -> None:
+        """Nothing arrives: just wait out ``timeout_s``."""
+        threading.Event().wait(max(timeout_s, 0.0))
+
+
+def _runner() -> AgentRunner:
+    cfg = load_config(None, [f'run.swarm="{SWARM}"', "robots.count=3", "mapping.enabled=false",
+                             "planner.enabled=false"])
+    node = AgentNode(cfg, 0, np.random.default_rng(0))
+    node.set_world_box((0.0, 0.0, 20.0, 10.0))
+    runner = AgentRunner(cfg, node, FakeBus())  # type: ignore[arg-type]
+    runner.handle(Inbound(keys.sim(SWARM, "links"), Links(1, 0.1, "range+los", (Link(0, 1), Link(0, 2))).to_bytes()))
+    state = VALID["state"]
+    runner.handle(Inbound(keys.robot(SWARM, 1, "state"), _as(state, robot_id=1, tick=50, est=None).to_bytes()))
+    assert node.peers[1].state.tick == 50 and node.invalid_messages == 0
+    return runner
+
+
+def _as(state: State, **changes: Any) -> State:
+    import dataclasses
+
+    return dataclasses.replace(state, **changes)
+
+
+# (key, message kind whose decoder that key uses)
+TARGETS = [
+    (keys.robot(SWARM, 0, "scan"), "scan"), (keys.robot(SWARM, 0, "odom"), "odom"),
+    (keys.robot(SWARM, 0, "goal"), "goal"), (keys.sim(SWARM, "links"), "links"), (keys.sim(SWARM, "clock"), "clock"),
+    (keys.robot(SWARM, 1, "state"), "state"), (keys.robot(SWARM, 2, "state"), "state"),
+    (keys.robot(SWARM, 1, "est"), "est"), (keys.robot(SWARM, 2, "map"), "map"),
+]
+
+
+def _retag(kind: str, payload: bytes, robot: int) -> bytes:
+    """Put a valid body's robot id to the key's robot (else every sample is rejected for the id alone)."""
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception:
+        return payload
+    if isinstance(body, dict) and "robot_id" in body and kind in ("state", "map", "est"):
+        body["robot_id"] = robot
+        if isinstance(body.get("est"), dict):
+            body["est"]["robot_id"] = robot
+        return msgpack.packb(body, use_bin_type=True)
+    return payload
+
+
+@st.composite
+def _sample(draw: st.DrawFn) -> tuple[str, str, bytes]:
+    key, kind = draw(st.sampled_from(TARGETS))
+    payload = draw(_mutated_fields(kind) | _mutated_bytes(kind) | _any_msgpack | st.binary(max_size=64))
+    robot = keys.parse_robot(key).robot_id if "/robot/" in key else 0
+    return key, kind, _retag(kind, payload, robot)
+
+
+def _decodes(kind: str, payload: bytes) -> bool:
+    try:
+        DECODERS[kind](payload)
+    except DecodeError:
+        return False
+    return True
+
+
+@fuzz_settings(300)
+@given(samples=st.lists(_sample(), min_size=1, max_size=8))
+def test_fuzz_every_subscribed_key_is_used_or_counted_and_nothing_goes_bad(samples) -> None:
+    runner = _runner()
+    node = runner.node
+    for key, kind, payload in samples:
+        before_invalid, before_tick = node.invalid_messages, node.peers[1].state.tick
+        runner.handle(Inbound(key, payload))  # never raises
+        valid = _decodes(kind, payload)
+        if not valid:
+            assert node.invalid_messages == before_invalid + 1, (key, payload[:80])
+        # Held things stay valid and never go backwards.
+        assert node.peers[1].state.tick >= before_tick
+        assert all(0 <= g.goal.x_m <= 20 and 0 <= g.goal.y_m <= 10 for g in node.goals)
+        for peer in node.peers.values():
+            State.from_bytes(peer.state.to_bytes())
+    # The robot can still build and send its messages.
+    runner.handle(Inbound(keys.robot(SWARM, 0, "goal"), Goal(3.0, 4.0).to_json()))
+    assert node.goals and node.goals[-1].goal == Goal(3.0, 4.0)
+
+
+def test_replayed_and_duplicate_neighbour_states_are_counted_and_never_used() -> None:
+    runner = _runner()
+    node = runner.node
+    key = keys.robot(SWARM, 1, "state")
+    old = _as(VALID["state"], robot_id=1, tick=40, est=None, x_m=9.0)
+    runner.handle(Inbound(key, old.to_bytes()))  # replay of an older tick
+    runner.handle(Inbound(key, _as(VALID["state"], robot_id=1, tick=50, est=None, x_m=9.0).to_bytes()))  # same tick
+    assert node.replayed == 2 and node.invalid_messages == 0
+    assert node.peers[1].state.tick == 50 and node.peers[1].state.x_m == 1.0
+    assert runner.pending.states[1].tick == 50
+    newer = _as(VALID["state"], robot_id=1, tick=51, est=None, x_m=1.5)
+    runner.handle(Inbound(key, newer.to_bytes()))
+    assert node.peers[1].state.x_m == 1.5 and node.replayed == 2
+
+
+def test_delayed_links_hold_peer_messages_until_due() -> None:
+    import time
+
+    runner = _runner()
+    node = runner.node
+    links = Links(2, 0.2, "range+los", (Link(0, 1, 0.0, 0.2, 0.0), Link(0, 2)))
+    runner.handle(Inbound(keys.sim(SWARM, "links"), links.to_bytes()))
+    newer = _as(VALID["state"], robot_id=1, tick=60, est=None)
+    sent = time.monotonic()
+    runner.handle(Inbound(keys.robot(SWARM, 1, "state"), newer.to_bytes()))
+    assert node.peers[1].state.tick == 50  # still in flight
+    while node.peers[1].state.tick != 60:
+        assert time.monotonic() - sent < 2.0, "the delayed state never arrived"
+        runner.drain(0.05)
+    assert time.monotonic() - sent >= 0.2 - 1e-3
