@@ -229,14 +229,21 @@ def test_hull_received_is_what_the_robot_built_and_garbage_on_every_key_is_count
                 (keys.robot(swarm, 1, "state"), msgpack.packb({"v": 1, "kind": "state", "robot_id": 1})),
                 (keys.robot(swarm, 1, "est"), nan_est),
                 (keys.sim(swarm, "links"), msgpack.packb({"v": 9, "kind": "links"})),
+                (keys.sim(swarm, "clock"), msgpack.packb({"v": 1, "kind": "clock", "tick": 1, "t_s": math.inf})),
+                (keys.robot(swarm, 1, "map"), msgpack.packb({"v": 1, "kind": "map", "robot_id": 1, "tick": 0,
+                                                            "chunks": b"\x00" * 32, "data": b"not zlib"})),
+                (keys.robot(swarm, 1, "state"), b"\x92" * 1000),
             ]
             for key, payload in garbage:
                 bus.put(key, payload)
             bus.declare_token(f"realm/{swarm}/alive/xyz")
+            # A replay: robot 1's state of an earlier tick, sent again. Counted, never used.
+            bus.put(keys.robot(swarm, 1, "state"), states[min(states)].to_bytes())
 
             def counted() -> bool:
                 collect()
-                return bool(telemetry) and telemetry[-1].invalid_messages >= len(garbage) + 1
+                return (bool(telemetry) and telemetry[-1].invalid_messages >= len(garbage) + 1
+                        and telemetry[-1].replayed >= 1)
 
             wait_for(counted, 30, "robot 0 to count every bad message")
             assert all(a.poll() is None for a in agents)
