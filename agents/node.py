@@ -161,7 +161,14 @@ class AgentNode:
         if state.robot_id == self.robot_id or state.robot_id not in self.alive:
             return
         old = self.peers.get(state.robot_id)
-        if old is not None and old.state.tick >= state.tick:
+        if self._ahead(state.tick):
+            # Teammates run on the same sim clock: a state from the future is corrupt or forged,
+            # and kept it would block every real one (as a replay) and look fresh forever.
+            self.invalid_messages += 1
+            log.warning("robot %d: state of robot %d is for tick %d, ours is %d; dropped", self.robot_id,
+                        state.robot_id, state.tick, self.tick)
+            return
+        if old is not None and old.state.tick >= state.tick and not self._ahead(old.state.tick):
             # A replay, a duplicate or overtaken by a newer state (jittered radio): never used.
             self.replayed += 1
             return
@@ -293,9 +300,14 @@ class AgentNode:
         )
 
     def fresh_peers(self) -> dict[int, _Peer]:
-        """Neighbours whose state is at most ``agent.stale_s`` old."""
+        """Neighbours whose state is at most ``agent.stale_s`` old (and not from the future)."""
         max_age = self.cfg.agent.stale_s / self.cfg.run.dt_s
-        return {j: p for j, p in self.peers.items() if self.tick - p.received_tick <= max_age and j in self.alive}
+        return {j: p for j, p in self.peers.items()
+                if -max_age <= self.tick - p.received_tick <= max_age and j in self.alive}
+
+    def _ahead(self, tick: int) -> bool:
+        """``tick`` is more than ``agent.stale_s`` ahead of this robot's own (which it has)."""
+        return self.tick >= 0 and tick - self.tick > self.cfg.agent.stale_s / self.cfg.run.dt_s
 
     def prepare_edges(self) -> None:
         """Compute this tick's A_ij row and its gradient from own sensing and current neighbours.

@@ -58,6 +58,8 @@ class SimStats:
     late_ticks: int = 0
     """Real-time ticks in which some live robot's command for the tick was not in by its end."""
     late_robot_ticks: int = 0
+    stale_commands: int = 0
+    """Real time: robot-ticks whose newest command answered a tick too old to apply (zero instead)."""
     ticks_missed: int = 0
     """Ticks with any of the above (each tick counted once)."""
     tick_ms: list[float] = field(default_factory=list)
@@ -210,8 +212,14 @@ class SimRunner:
                 self.stats.late_ticks += 1
                 self.stats.late_robot_ticks += len(late)
                 self._tick_missed = True
+        stale_ticks = max(1, round(CMD_FRESH_S / self.cfg.run.dt_s))
         for i, cmd in self.cmds.items():
-            fresh = cmd.tick == tick if self.cfg.run.lockstep else now - cmd.wall_s <= CMD_FRESH_S
+            # Real time: fresh by arrival and answering a recent tick (a robot resumed after a freeze
+            # sends answers to scans it got before it froze: those are not applied).
+            fresh = (cmd.tick == tick if self.cfg.run.lockstep
+                     else now - cmd.wall_s <= CMD_FRESH_S and tick - cmd.tick <= stale_ticks)
+            if not self.cfg.run.lockstep and now - cmd.wall_s <= CMD_FRESH_S and not fresh:
+                self.stats.stale_commands += 1
             if fresh:
                 v[i] = cmd.v
                 w[i] = cmd.yaw_rate
@@ -349,6 +357,7 @@ class SimRunner:
             goals_done_at_s=self.done_at_s,
             sim_overruns=self.stats.overruns,
             late_robot_ticks=self.stats.late_robot_ticks,
+            stale_commands=self.stats.stale_commands,
             speed_clipped=self.sim.counters.speed_clipped,
             sim_tick_ms_p50=float(np.percentile(ticks_ms, 50)),
             sim_tick_ms_p99=float(np.percentile(ticks_ms, 99)),

@@ -172,3 +172,28 @@ def test_delayed_links_hold_peer_messages_until_due() -> None:
         assert time.monotonic() - sent < 2.0, "the delayed state never arrived"
         runner.drain(0.05)
     assert time.monotonic() - sent >= 0.2 - 1e-3
+
+
+def test_a_state_from_the_future_is_dropped_counted_and_does_not_block_real_ones() -> None:
+    from realm_swarm.messages import Odom
+
+    runner = _runner()
+    node = runner.node
+    node.on_odom(Odom(0, 52, 5.2, 2.0, 2.0, 0.0))
+    key = keys.robot(SWARM, 1, "state")
+    forged = _as(VALID["state"], robot_id=1, tick=2**40, est=None, x_m=9.0)
+    runner.handle(Inbound(key, forged.to_bytes()))
+    assert node.invalid_messages == 1 and node.peers[1].state.tick == 50
+    runner.handle(Inbound(key, _as(VALID["state"], robot_id=1, tick=52, est=None).to_bytes()))
+    assert node.peers[1].state.tick == 52 and 1 in node.fresh_peers()
+
+
+def test_a_future_state_held_from_before_the_first_odometry_is_not_fresh_and_is_replaced() -> None:
+    from realm_swarm.messages import Odom
+
+    runner = _runner()  # holds robot 1's state of tick 50 from before this robot's first odometry
+    node = runner.node
+    node.on_odom(Odom(0, 5, 0.5, 2.0, 2.0, 0.0))  # we are at tick 5: tick 50 is 4.5 s ahead
+    assert 1 not in node.fresh_peers()
+    runner.handle(Inbound(keys.robot(SWARM, 1, "state"), _as(VALID["state"], robot_id=1, tick=5, est=None).to_bytes()))
+    assert node.peers[1].state.tick == 5 and 1 in node.fresh_peers() and node.replayed == 0
