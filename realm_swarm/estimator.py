@@ -12,7 +12,7 @@ x_i <- x_i - eps sum_j A_ij (x_i - x_j). Rounds come in periods of n (team size 
   Rayleigh quotient; L 1 = 0), v2_i = (x_i - mean) / |x - mean| is the unit-norm
   estimate for the controller (one period old), the current x is deflated by the same
   mean (P keeps the mean, so this removes drift exactly) and rescaled by a power of two
-  common to all robots; eps = 0.5 / (max weighted degree) keeps P positive semi-definite.
+  common to all robots; eps = 0.499 / (max weighted degree) keeps P positive semi-definite.
 
 Why flooding rather than Metropolis averaging: averaging is inexact after a bounded
 number of rounds on sparse graphs (a path of 8 mixes in ~n^2 rounds), and per-robot
@@ -33,6 +33,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+COLLAPSED_NORM2 = 1e-20
+"""Per robot: a snapshot |x - mean x|^2 at most this (x is rescaled to O(1) each period) has collapsed."""
 
 Terms = tuple[float, float, float, float, float]
 """One robot's snapshot terms: x, x^2, x (L x), (L x)^2, weighted degree."""
@@ -60,7 +63,10 @@ class EstimatorVars:
 class EstimatorParams:
     """Tuning of the estimator."""
 
-    eps_scale: float = 0.5
+    eps_scale: float = 0.499
+    """eps = eps_scale / (max weighted degree). Below 0.5: at 0.5 a pair of robots (lambda2 = 2 A_01 =
+    2 x degree) has eps lambda2 = 1, P annihilates v2 in one step and the estimate froze at its first
+    value (measured: a 2-robot team kept lambda2 = 1.977 while the true value moved)."""
     min_periods: int = 3
     """Complete periods after a restart before the estimate may be trusted."""
     residual_tol: float = 0.1
@@ -186,6 +192,14 @@ class FiedlerEstimator:
         mean = sum_x / k
         norm2 = sum_x2 - k * mean * mean
         self._steps += 1
+        if n >= 2 and norm2 <= COLLAPSED_NORM2 * k:
+            # The iterate has no non-constant part left: P = I - eps L can annihilate v2 (a pair has
+            # eps lambda2 = 1), and after a partition heals each side's x may be 0. Its Rayleigh
+            # quotient means nothing: untrusted, and start again from a random x. Every robot holds
+            # the same table, so all of them do this at the same round.
+            self.residual = math.inf
+            self.x = float(self.rng.normal())
+            return
         if n >= 2 and norm2 > 0.0:
             self.lambda2 = max(sum_xlx / norm2, 0.0)
             # |L x - lambda x| / (lambda |x|): how far the iterate is from an eigenvector.

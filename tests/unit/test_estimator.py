@@ -149,3 +149,24 @@ def test_a_robot_that_skips_rounds_spoils_only_the_periods_it_missed():
             assert not any(e.complete for e in ests)
     lam = 2 - 2 * np.cos(np.pi / 5)
     assert all(e.complete and e.lambda2 == pytest.approx(lam, rel=1e-3) for e in ests)
+
+
+def test_a_pair_keeps_tracking_its_lambda2_as_the_weight_changes():
+    # Regression: with eps = 0.5 / degree a pair has eps lambda2 = 1, the first step annihilated v2
+    # and the estimate stayed at its first value, trusted, while the weight moved.
+    ests = run_rounds(np.array([[0.0, 1.0], [1.0, 0.0]]), 12)
+    for w in (0.8, 0.5, 0.9):
+        run_rounds(np.array([[0.0, w], [w, 0.0]]), 12, ests=ests)
+        assert all(e.trusted and e.lambda2 == pytest.approx(2 * w, rel=1e-6) for e in ests)
+
+
+def test_a_collapsed_iterate_is_not_trusted_and_restarts_from_a_random_vector():
+    adj = cycle(4)
+    ests = run_rounds(adj, 40)
+    assert all(e.trusted for e in ests)
+    for e in ests:  # e.g. each side of a healed partition annihilated its part
+        e.x = 0.0
+    run_rounds(adj, 4, ests=ests)  # the period whose snapshot is all zeros
+    assert not any(e.trusted for e in ests) and len({e.x for e in ests}) == 4
+    run_rounds(adj, 40, ests=ests)
+    assert all(e.trusted and e.lambda2 == pytest.approx(2.0, rel=1e-3) for e in ests)

@@ -195,3 +195,29 @@ def test_signal_schedule_orders_events_and_adds_the_cont_of_a_timed_stop() -> No
     assert sched.events[1]["unix_s"] > 1e9
     assert {k: v for k, v in sched.events[1].items() if k != "unix_s"} == {
         "robot": 2, "action": "stop", "at_s": 10.0, "sim_t_s": 10.05, "wall_s": 2.0, "delivered": True}
+
+
+def test_a_partitioned_team_stops_using_the_other_side_holds_and_rejoins_when_it_ends() -> None:
+    from agents.harness import InProcessTeam
+
+    cfg = load_config(None, ["robots.count=4", "faults.partition=[{groups = [[0, 1], [2, 3]], from_s = 1.0, "
+                                               "until_s = 3.0}]"])
+    team = InProcessTeam(cfg, load_world(cfg), seed=1)
+    for _ in range(10):
+        entry = team.step()
+    assert all(t.trusted for t in entry.telemetry) and all(len(t.row) >= 1 for t in entry.telemetry)
+    during = [team.step() for _ in range(20)]  # t = 1.0 .. 2.9
+    for entry in during[1:]:
+        for t in entry.telemetry:
+            side = {0, 1} if t.robot_id in (0, 1) else {2, 3}
+            # No edge across; the other side's last states may be used until they are stale_s old, never after.
+            assert set(t.row) <= side - {t.robot_id}, (entry.obs.t_s, t.robot_id, t.row)
+            assert all(age <= cfg.agent.stale_s + 1e-9 for j, age in t.peer_age_s.items() if j not in side)
+            if entry.obs.t_s > 1.0 + cfg.agent.stale_s + 1e-9:
+                assert set(t.peer_age_s) <= side, (entry.obs.t_s, t.robot_id, t.peer_age_s)
+    assert np.all(during[-1].commands == 0.0)  # split as far as they can tell: nobody moves blind
+    for _ in range(15):
+        entry = team.step()
+    ref = entry.weighted_lambda2
+    assert all(t.trusted and abs(t.lambda2_est - ref) / ref < 0.01 for t in entry.telemetry)
+    assert any(set(t.row) - ({0, 1} if t.robot_id in (0, 1) else {2, 3}) for t in entry.telemetry)
