@@ -26,6 +26,7 @@ import numpy as np
 
 from agents.navigator import Navigator
 from agents.realm_control import TREE_CLEARANCE_M, RealmControl
+from agents.stale_guard import blocking_peer, silent_peers
 from realm_swarm.arraytypes import FloatArray, Vector
 from realm_swarm.config import Config
 from realm_swarm.connectivity import combine_command, connectivity_velocity, lambda2_gradient
@@ -86,6 +87,8 @@ class AgentNode:
         self.row_ids: list[int] = []
         self.invalid_messages = 0
         self.replayed = 0
+        self.blind_holds = 0
+        """Ticks this robot held still because a silent teammate could be in its way."""
         """Neighbour states dropped because a newer (or the same) one of that robot was already held."""
         self.last_uc = np.zeros(2)
         self.last_un = np.zeros(2)
@@ -440,6 +443,7 @@ class AgentNode:
         else:
             k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
             u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
+        u = self._blind_hold(u)
         self.last_uc, self.last_un = u_c, u_n
         self.step_ms = (time.perf_counter() - start) * 1e3
         cmd = CmdVel(self.robot_id, max(self.tick, 0), float(u[0]), float(u[1]))
@@ -452,9 +456,27 @@ class AgentNode:
             self.invalid_messages, 0, self.goals_reached + self.frontiers_reached,
             self.goals_total + self.frontiers_reached + (self.frontier is not None), self._goals_left(),
             self.realm.guard_refusals, self.explore_state(), self.goals_unreachable,
-            replayed=self.replayed, peer_age_s=self.peer_ages(),
+            replayed=self.replayed, peer_age_s=self.peer_ages(), blind_holds=self.blind_holds,
         )
         return cmd, tel
+
+    def _blind_hold(self, u: FloatArray) -> FloatArray:
+        """Zero ``u`` when its step could meet a teammate gone silent (``agents.stale_guard``)."""
+        if self.position is None or not np.any(u):
+            return u
+        max_age = 0 if (self.cfg.run.lockstep and not self.pipelined) else 1  # heard in this exchange
+        heard = {j for j, p in self.peers.items() if self.tick - p.state.tick <= max_age}
+        last = {j: (p.state.x_m, p.state.y_m, p.state.t_s) for j, p in self.peers.items()}
+        silent = silent_peers(self.t_s, heard, self.alive, self.robot_id, last)
+        j = blocking_peer(self.position, u * self.cfg.run.dt_s, silent, self.cfg.robots.radius_m,
+                          self.cfg.robots.u_max_mps, 2.0 * self.cfg.agent.stale_s)
+        if j is None:
+            return u
+        self.blind_holds += 1
+        if self.blind_holds <= 10 or self.blind_holds % 100 == 0:
+            log.info("robot %d: holding: robot %d went silent %.1fs ago and could be in the way (hold #%d)",
+                     self.robot_id, j, self.t_s - self.peers[j].state.t_s, self.blind_holds)
+        return np.zeros(2)
 
     def peer_ages(self) -> dict[int, float]:
         """Age [s, sim time] of each neighbour state this tick's command could use (the fresh ones)."""

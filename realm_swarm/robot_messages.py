@@ -386,6 +386,8 @@ class Telemetry:
     """Neighbour states dropped so far as replays, duplicates or overtaken by a newer one."""
     peer_age_s: dict[int, float] = field(default_factory=dict)
     """Age [s, sim time] of each neighbour state the tick's command could use (at most ``agent.stale_s``)."""
+    blind_holds: int = 0
+    """Ticks so far the robot held still because a teammate gone silent could be in its way."""
 
     def to_bytes(self) -> bytes:
         """Encode."""
@@ -444,6 +446,7 @@ class Telemetry:
             # Added with fault injection: optional too.
             get_int(k, d, "replayed", 0) if "replayed" in d else 0,
             _ages(k, maps["peer_age_s"]),
+            get_int(k, d, "blind_holds", 0) if "blind_holds" in d else 0,
         )
 
 

@@ -38,6 +38,7 @@ class AgentReports:
         self.explore: dict[int, str] = {}
         self.unreachable: dict[int, int] = {}
         self.replayed: dict[int, int] = {}
+        self.blind_holds: dict[int, int] = {}
         self.peer_age_max_s = 0.0
         """Oldest neighbour state any robot's command could use in the run [s, sim time]."""
         self.failsafe: dict[int, tuple[int, int]] = {}
@@ -56,6 +57,7 @@ class AgentReports:
         self.unreachable[tel.robot_id] = tel.goals_unreachable
         self.failsafe[tel.robot_id] = (tel.failsafe_holds, tel.link_losses)
         self.replayed[tel.robot_id] = tel.replayed
+        self.blind_holds[tel.robot_id] = tel.blind_holds
 
     def all_goals_done(self, robots: int) -> bool:
         """Every robot has reported and has nothing left: goals (it had some) or exploration (done)."""
@@ -146,5 +148,6 @@ class AgentReports:
             "failsafe_holds": sum(h for h, _ in self.failsafe.values()),
             "link_losses": sum(n for _, n in self.failsafe.values()),
             "replayed_messages": sum(self.replayed.values()),
+            "blind_holds": sum(self.blind_holds.values()),
             "peer_age_max_s": self.peer_age_max_s,
         }

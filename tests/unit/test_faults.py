@@ -200,8 +200,10 @@ def test_signal_schedule_orders_events_and_adds_the_cont_of_a_timed_stop() -> No
 def test_a_partitioned_team_stops_using_the_other_side_holds_and_rejoins_when_it_ends() -> None:
     from agents.harness import InProcessTeam
 
+    # Robot 0 leads the team to a goal: robots near the other side hold rather than move blind.
     cfg = load_config(None, ["robots.count=4", "faults.partition=[{groups = [[0, 1], [2, 3]], from_s = 1.0, "
-                                               "until_s = 3.0}]"])
+                                               "until_s = 3.0}]", "agent.goals=[{robot = 0, x = 6.0, y = 5.0}]",
+                             "agent.start_wait_s=0.5"])
     team = InProcessTeam(cfg, load_world(cfg), seed=1)
     for _ in range(10):
         entry = team.step()
@@ -215,9 +217,11 @@ def test_a_partitioned_team_stops_using_the_other_side_holds_and_rejoins_when_it
             assert all(age <= cfg.agent.stale_s + 1e-9 for j, age in t.peer_age_s.items() if j not in side)
             if entry.obs.t_s > 1.0 + cfg.agent.stale_s + 1e-9:
                 assert set(t.peer_age_s) <= side, (entry.obs.t_s, t.robot_id, t.peer_age_s)
-    assert np.all(during[-1].commands == 0.0)  # split as far as they can tell: nobody moves blind
+    assert team.sim.counters.collisions == 0
+    assert sum(t.blind_holds for t in during[-1].telemetry) > 0
     for _ in range(15):
         entry = team.step()
     ref = entry.weighted_lambda2
     assert all(t.trusted and abs(t.lambda2_est - ref) / ref < 0.01 for t in entry.telemetry)
     assert any(set(t.row) - ({0, 1} if t.robot_id in (0, 1) else {2, 3}) for t in entry.telemetry)
+    assert team.sim.counters.collisions == 0

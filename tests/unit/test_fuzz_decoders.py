@@ -46,7 +46,7 @@ def _map_delta() -> MapDelta:
 
 def _telemetry() -> Telemetry:
     return Telemetry(1, 5, 0.5, 0.7, 0.2, True, {0: 0.5}, {0: 1.0}, 0.1, 0.2, 3.0, "follower", 2, 999, 1, 2, 1, 0,
-                     "exploring", 0, 0, 0, False, 3, {0: 0.1})
+                     "exploring", 0, 0, 0, False, 3, {0: 0.1}, 4)
 
 
 VALID: dict[str, Any] = {
