@@ -464,8 +464,8 @@ class AgentNode:
         """Zero ``u`` when its step could meet a teammate gone silent (``agents.stale_guard``)."""
         if self.position is None or not np.any(u):
             return u
-        max_age = 0 if (self.cfg.run.lockstep and not self.pipelined) else 1  # heard in this exchange
-        heard = {j for j, p in self.peers.items() if self.tick - p.state.tick <= max_age}
+        # Heard this tick or the last (0.1 s: the previous state's position is good to U_max x dt).
+        heard = {j for j, p in self.peers.items() if self.tick - p.state.tick <= 1}
         last = {j: (p.state.x_m, p.state.y_m, p.state.t_s) for j, p in self.peers.items()}
         silent = silent_peers(self.t_s, heard, self.alive, self.robot_id, last)
         j = blocking_peer(self.position, u * self.cfg.run.dt_s, silent, self.cfg.robots.radius_m,

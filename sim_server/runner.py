@@ -59,7 +59,7 @@ class SimStats:
     """Real-time ticks in which some live robot's command for the tick was not in by its end."""
     late_robot_ticks: int = 0
     stale_commands: int = 0
-    """Real time: robot-ticks whose newest command answered a tick too old to apply (zero instead)."""
+    """Real time: robot-ticks whose newest command answered a tick older than agent.stale_s (zero instead)."""
     ticks_missed: int = 0
     """Ticks with any of the above (each tick counted once)."""
     tick_ms: list[float] = field(default_factory=list)
@@ -212,10 +212,10 @@ class SimRunner:
                 self.stats.late_ticks += 1
                 self.stats.late_robot_ticks += len(late)
                 self._tick_missed = True
-        stale_ticks = max(1, round(CMD_FRESH_S / self.cfg.run.dt_s))
+        stale_ticks = max(1, round(self.cfg.agent.stale_s / self.cfg.run.dt_s))
         for i, cmd in self.cmds.items():
-            # Real time: fresh by arrival and answering a recent tick (a robot resumed after a freeze
-            # sends answers to scans it got before it froze: those are not applied).
+            # Real time: fresh by arrival and answering a tick at most agent.stale_s old (a robot resumed
+            # after a freeze sends answers to scans it got before it froze: those are not applied).
             fresh = (cmd.tick == tick if self.cfg.run.lockstep
                      else now - cmd.wall_s <= CMD_FRESH_S and tick - cmd.tick <= stale_ticks)
             if not self.cfg.run.lockstep and now - cmd.wall_s <= CMD_FRESH_S and not fresh:

@@ -72,7 +72,10 @@ def test_goals_from_realm_goal_and_from_zenoh_cli_reach_the_agent(tmp_path):
 
     swarm = f"t{uuid.uuid4().hex[:8]}"
     port = free_port()
-    common = ["--set", f'run.swarm="{swarm}"', "--set", "robots.count=1", "--set", "robots.starts=[[2.0, 2.0]]"]
+    # The run must outlive the goals: with stop_when_done the sim (the router) ended once the first goal
+    # was held, racing the zenoh-cli puts still to come (seen failing under load).
+    common = ["--set", f'run.swarm="{swarm}"', "--set", "robots.count=1", "--set", "robots.starts=[[2.0, 2.0]]",
+              "--set", "run.stop_when_done=false"]
     sim = spawn(["-m", "realm_swarm.cli", "sim", "--duration", "0", *common, *loopback_args(port, listen=True)],
                 tmp_path / "sim.log")
     agent = spawn(["-m", "realm_swarm.cli", "agent", "--id", "0", *common, *loopback_args(port, listen=False)],

@@ -114,7 +114,9 @@ def test_sim_survives_bad_input_on_every_subscribed_key_and_counts_it(tmp_path):
         try:
             bus.subscribe(keys.sim(swarm, "truth"))
             wait_for(lambda: not bus.inbox.empty(), 30, "truth from the sim")
-            good = CmdVel(0, 0, 0.2, 0.0).to_bytes()
+            # In real time the sim applies a command only if it answers a recent tick (agent.stale_s).
+            now_tick = TruthMsg.from_bytes(bus.inbox.get().payload).tick
+            good = CmdVel(0, now_tick, 0.2, 0.0).to_bytes()
             nan = msgpack.packb({"v": 1, "kind": "cmd_vel", "robot_id": 0, "tick": 0, "vx_mps": math.nan,
                                  "vy_mps": 0.0, "yaw_rate_rps": 0.0})
             old = msgpack.packb({"v": 0, "kind": "cmd_vel", "robot_id": 0, "tick": 0, "vx_mps": 0.1,

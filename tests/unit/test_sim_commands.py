@@ -37,6 +37,8 @@ def test_real_time_applies_fresh_commands_and_zeroes_answers_to_old_ticks() -> N
     runner = _runner(lockstep=False)
     _send(runner, 0, 99, 0.5)  # answers the previous tick: applied
     _send(runner, 1, 60, 0.7)  # a robot resumed after a freeze answers a scan 4 s old: not applied
+    _send(runner, 0, 90, 0.9)  # 1 s old (agent.stale_s): still applied ...
+    _send(runner, 0, 99, 0.5)  # ... but the newest wins
     v, _ = runner.commands(100)
     assert v[0].tolist() == [0.5, 0.0] and v[1].tolist() == [0.0, 0.0]
     assert runner.stats.stale_commands == 1
