@@ -126,12 +126,16 @@ def _decodes(kind: str, payload: bytes) -> bool:
 def test_fuzz_every_subscribed_key_is_used_or_counted_and_nothing_goes_bad(samples) -> None:
     runner = _runner()
     node = runner.node
+    def accounted() -> int:
+        """Samples rejected as invalid, dropped by the simulated radio (counted there), or in its delay queue."""
+        r = node.radio.stats
+        return node.invalid_messages + r.lost + r.unlinked + r.no_links_yet + len(node.radio._queue)
+
     for key, kind, payload in samples:
-        before_invalid, before_tick = node.invalid_messages, node.peers[1].state.tick
+        before, before_tick = accounted(), node.peers[1].state.tick
         runner.handle(Inbound(key, payload))  # never raises
-        valid = _decodes(kind, payload)
-        if not valid:
-            assert node.invalid_messages == before_invalid + 1, (key, payload[:80])
+        if not _decodes(kind, payload):
+            assert accounted() == before + 1, (key, payload[:80])
         # Held things stay valid and never go backwards.
         assert node.peers[1].state.tick >= before_tick
         assert all(0 <= g.goal.x_m <= 20 and 0 <= g.goal.y_m <= 10 for g in node.goals)
