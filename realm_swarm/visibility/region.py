@@ -411,10 +411,17 @@ class VisibleRegion:
         radius = positive_scalar("radius_m", msg["radius_m"])
         max_range = positive_scalar("max_range_m", msg["max_range_m"])
         _check_radius(radius, max_range)
+        if radius > MAX_RING_RADIUS_M:
+            # The facets are computed from it and stored as float32: beyond this they overflow to inf.
+            raise ValueError(f"radius_m: {radius} m exceeds {MAX_RING_RADIUS_M} m")
         lse_alpha = positive_scalar("lse_alpha", msg["lse_alpha"])
         if np.count_nonzero(np.diff(bins.astype(np.int64)) < 0) > 1:  # one wrap past pi at most
             raise ValueError("bins: vertex angles are not in counter-clockwise order")
         return cls._from_ring(bins, steps, origin, radius, max_range, lse_alpha)
+
+
+MAX_RING_RADIUS_M = 1e9
+"""Largest flip radius a decoded ring region may have (found by fuzzing: 1e300 gave inf offsets)."""
 
 
 def _check_radius(radius: float, max_range: float) -> None:

@@ -196,3 +196,15 @@ def test_wrong_schema_version_is_rejected_naming_it(kind: str, version: Any) -> 
 def test_oversized_payload_is_rejected_before_decoding(kind: str) -> None:
     with pytest.raises(DecodeError, match=r"exceeds|at most"):
         DECODERS[kind](b"\x80" + b"\x00" * (1 << 21))
+
+
+def test_a_ring_region_with_a_huge_flip_radius_is_rejected_not_overflowed_to_inf() -> None:
+    # Found by the nightly fuzz: radius_m = 1e300 decoded, with float32 facet offsets of inf.
+    body = msgpack.unpackb(VALID["state"].region, raw=False)
+    body["radius_m"] = 1e300
+    with pytest.raises(ValueError, match="radius_m"):
+        VisibleRegion.from_bytes(msgpack.packb(body, use_bin_type=True))
+    state = _body("state")
+    state["region"] = msgpack.packb(body, use_bin_type=True)
+    with pytest.raises(DecodeError, match=r"state\.region"):
+        State.from_bytes(msgpack.packb(state, use_bin_type=True))
