@@ -26,6 +26,7 @@ import numpy as np
 
 from agents.navigator import Navigator
 from agents.realm_control import TREE_CLEARANCE_M, RealmControl
+from agents.stale_guard import blocking_peer, silent_peers
 from realm_swarm.arraytypes import FloatArray, Vector
 from realm_swarm.config import Config
 from realm_swarm.connectivity import combine_command, connectivity_velocity, lambda2_gradient
@@ -85,6 +86,10 @@ class AgentNode:
         self.row: EdgeRow | None = None
         self.row_ids: list[int] = []
         self.invalid_messages = 0
+        self.replayed = 0
+        self.blind_holds = 0
+        """Ticks this robot held still because a silent teammate could be in its way."""
+        """Neighbour states dropped because a newer (or the same) one of that robot was already held."""
         self.last_uc = np.zeros(2)
         self.last_un = np.zeros(2)
         self.step_ms = 0.0
@@ -159,10 +164,19 @@ class AgentNode:
         if state.robot_id == self.robot_id or state.robot_id not in self.alive:
             return
         old = self.peers.get(state.robot_id)
+        if self._ahead(state.tick):
+            # Teammates run on the same sim clock: a state from the future is corrupt or forged,
+            # and kept it would block every real one (as a replay) and look fresh forever.
+            self.invalid_messages += 1
+            log.warning("robot %d: state of robot %d is for tick %d, ours is %d; dropped", self.robot_id,
+                        state.robot_id, state.tick, self.tick)
+            return
+        if old is not None and old.state.tick >= state.tick and not self._ahead(old.state.tick):
+            # A replay, a duplicate or overtaken by a newer state (jittered radio): never used.
+            self.replayed += 1
+            return
         if state.est is not None and state.est.epoch == self.estimator.epoch:
             self.peer_est[(state.robot_id, state.est.round)] = state.est
-        if old is not None and old.state.tick > state.tick:
-            return
         self.peers[state.robot_id] = _Peer(state, state.visible_region(), state.tick)
         self.team.merge(state.team_records(), skip=self.robot_id)
 
@@ -289,9 +303,14 @@ class AgentNode:
         )
 
     def fresh_peers(self) -> dict[int, _Peer]:
-        """Neighbours whose state is at most ``agent.stale_s`` old."""
+        """Neighbours whose state is at most ``agent.stale_s`` old (and not from the future)."""
         max_age = self.cfg.agent.stale_s / self.cfg.run.dt_s
-        return {j: p for j, p in self.peers.items() if self.tick - p.received_tick <= max_age and j in self.alive}
+        return {j: p for j, p in self.peers.items()
+                if -max_age <= self.tick - p.received_tick <= max_age and j in self.alive}
+
+    def _ahead(self, tick: int) -> bool:
+        """``tick`` is more than ``agent.stale_s`` ahead of this robot's own (which it has)."""
+        return self.tick >= 0 and tick - self.tick > self.cfg.agent.stale_s / self.cfg.run.dt_s
 
     def prepare_edges(self) -> None:
         """Compute this tick's A_ij row and its gradient from own sensing and current neighbours.
@@ -424,6 +443,7 @@ class AgentNode:
         else:
             k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
             u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
+        u = self._blind_hold(u)
         self.last_uc, self.last_un = u_c, u_n
         self.step_ms = (time.perf_counter() - start) * 1e3
         cmd = CmdVel(self.robot_id, max(self.tick, 0), float(u[0]), float(u[1]))
@@ -436,8 +456,31 @@ class AgentNode:
             self.invalid_messages, 0, self.goals_reached + self.frontiers_reached,
             self.goals_total + self.frontiers_reached + (self.frontier is not None), self._goals_left(),
             self.realm.guard_refusals, self.explore_state(), self.goals_unreachable,
+            replayed=self.replayed, peer_age_s=self.peer_ages(), blind_holds=self.blind_holds,
         )
         return cmd, tel
+
+    def _blind_hold(self, u: FloatArray) -> FloatArray:
+        """Zero ``u`` when its step could meet a teammate gone silent (``agents.stale_guard``)."""
+        if self.position is None or not np.any(u):
+            return u
+        # Heard this tick or the last (0.1 s: the previous state's position is good to U_max x dt).
+        heard = {j for j, p in self.peers.items() if self.tick - p.state.tick <= 1}
+        last = {j: (p.state.x_m, p.state.y_m, p.state.t_s) for j, p in self.peers.items()}
+        silent = silent_peers(self.t_s, heard, self.alive, self.robot_id, last)
+        j = blocking_peer(self.position, u * self.cfg.run.dt_s, silent, self.cfg.robots.radius_m,
+                          self.cfg.robots.u_max_mps, 2.0 * self.cfg.agent.stale_s)
+        if j is None:
+            return u
+        self.blind_holds += 1
+        if self.blind_holds <= 10 or self.blind_holds % 100 == 0:
+            log.info("robot %d: holding: robot %d went silent %.1fs ago and could be in the way (hold #%d)",
+                     self.robot_id, j, self.t_s - self.peers[j].state.t_s, self.blind_holds)
+        return np.zeros(2)
+
+    def peer_ages(self) -> dict[int, float]:
+        """Age [s, sim time] of each neighbour state this tick's command could use (the fresh ones)."""
+        return {j: round(max(self.t_s - p.state.t_s, 0.0), 6) for j, p in sorted(self.fresh_peers().items())}
 
     def _goals_left(self) -> int:
         """Operator goals still to reach and hold, plus one while exploration is not done."""

@@ -188,12 +188,14 @@ class Clock:
 
 @dataclass(frozen=True)
 class Link:
-    """A radio link between robots ``a`` < ``b`` with its loss probability and added delay [s]."""
+    """A radio link between robots ``a`` < ``b``: loss probability, added delay [s] and its jitter [s]."""
 
     a: int
     b: int
     loss: float = 0.0
     delay_s: float = 0.0
+    jitter_s: float = 0.0
+    """Each message's delay is uniform in ``delay_s`` +/- ``jitter_s`` (never below 0)."""
 
 
 @dataclass(frozen=True)
@@ -208,7 +210,7 @@ class Links:
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        rows = [[link.a, link.b, link.loss, link.delay_s] for link in self.links]
+        rows = [[link.a, link.b, link.loss, link.delay_s, link.jitter_s] for link in self.links]
         return pack(self.KIND, {"tick": self.tick, "t_s": self.t_s, "model": self.model, "links": rows})
 
     @classmethod
@@ -221,15 +223,17 @@ class Links:
             raise DecodeError(f"{k}.links: expected a list of at most {MAX_ROBOTS * 64} links")
         links = _links_fast(rows)
         for n, row in enumerate(rows if links is None else ()):
-            if not isinstance(row, list) or len(row) != 4:
-                raise DecodeError(f"{k}.links[{n}]: expected [a, b, loss, delay_s]")
-            item = dict(zip(("a", "b", "loss", "delay_s"), row, strict=True))
+            # Rows without jitter_s come from senders before jitter existed.
+            if not isinstance(row, list) or len(row) not in (4, 5):
+                raise DecodeError(f"{k}.links[{n}]: expected [a, b, loss, delay_s, jitter_s]")
+            item = dict(zip(("a", "b", "loss", "delay_s", "jitter_s"), [*row, 0.0][:5], strict=True))
             a = get_int(f"{k}.links[{n}]", item, "a", 0, MAX_ROBOTS - 1)
             b = get_int(f"{k}.links[{n}]", item, "b", 0, MAX_ROBOTS - 1)
             if a == b:
                 raise DecodeError(f"{k}.links[{n}]: a robot cannot link to itself")
             get_float(f"{k}.links[{n}]", item, "loss", 0.0, 1.0)
             get_float(f"{k}.links[{n}]", item, "delay_s", 0.0, 60.0)
+            get_float(f"{k}.links[{n}]", item, "jitter_s", 0.0, 60.0)
         if links is None:  # the row checks agree with the fast pass, so they raised above
             raise DecodeError(f"{k}.links: a malformed row")
         tick, t_s = get_int(k, d, "tick", 0, MAX_TICK), get_float(k, d, "t_s", 0.0)
@@ -244,20 +248,20 @@ def _links_fast(rows: list[Any]) -> list[Link] | None:
 
     Every robot decodes the whole table every tick (120 rows for 16 robots): the per-field
     checks cost about 1.2 ms per tick. ``Links.from_bytes`` re-checks a refused table row
-    by row, so errors still name the field.
+    by row, so errors still name the field. Rows of 4 (no jitter) are accepted.
     """
     out = []
     for row in rows:
-        if type(row) is not list or len(row) != 4:
+        if type(row) is not list or len(row) not in (4, 5):
             return None
-        a, b, loss, delay = row
+        a, b, loss, delay, jitter = row if len(row) == 5 else (*row, 0.0)
         if type(a) is not int or type(b) is not int or a == b or not (0 <= a < MAX_ROBOTS and 0 <= b < MAX_ROBOTS):
             return None
-        if type(loss) not in (float, int) or type(delay) not in (float, int):
+        if type(loss) not in (float, int) or type(delay) not in (float, int) or type(jitter) not in (float, int):
             return None
-        if not (0.0 <= loss <= 1.0 and 0.0 <= delay <= 60.0):  # NaN fails too
+        if not (0.0 <= loss <= 1.0 and 0.0 <= delay <= 60.0 and 0.0 <= jitter <= 60.0):  # NaN fails too
             return None
-        out.append(Link(min(a, b), max(a, b), float(loss), float(delay)))
+        out.append(Link(min(a, b), max(a, b), float(loss), float(delay), float(jitter)))
     return out
 
 

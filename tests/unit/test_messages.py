@@ -8,11 +8,12 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from realm_swarm.messages import MAX_BEAMS, MAX_ROBOTS, Clock, CmdVel, Link, Links, Odom, Scan, TruthMsg
 from realm_swarm.wire import MAX_PAYLOAD_BYTES, SCHEMA_VERSION, DecodeError, f32_bytes
+from tests.fuzz import fuzz_settings
 
 MESSAGE_TYPES = (Scan, Odom, CmdVel, Clock, Links, TruthMsg)
 
@@ -346,8 +347,11 @@ def test_scan_hit_mask_must_match_beam_count() -> None:
     ("row", "pattern"),
     [
         ([3, 3, 0.0, 0.0], r"links\.links\[1\]: a robot cannot link to itself"),
-        ([0, 1, 0.0], r"links\.links\[1\]: expected \[a, b, loss, delay_s\]"),
-        ({"a": 0, "b": 1}, r"links\.links\[1\]: expected \[a, b, loss, delay_s\]"),
+        ([0, 1, 0.0], r"links\.links\[1\]: expected \[a, b, loss, delay_s, jitter_s\]"),
+        ([0, 1, 0.0, 0.0, 0.0, 0.0], r"links\.links\[1\]: expected \[a, b, loss, delay_s, jitter_s\]"),
+        ({"a": 0, "b": 1}, r"links\.links\[1\]: expected \[a, b, loss, delay_s, jitter_s\]"),
+        ([0, 1, 0.0, 0.0, -0.01], r"links\.links\[1\]\.jitter_s: -0.01 outside"),
+        ([0, 1, 0.0, 0.0, math.nan], r"links\.links\[1\]\.jitter_s: must be finite"),
         ([0, MAX_ROBOTS, 0.0, 0.0], r"links\.links\[1\]\.b: 1024 outside"),
         ([-1, 2, 0.0, 0.0], r"links\.links\[1\]\.a: -1 outside"),
         ([0, True, 0.0, 0.0], r"links\.links\[1\]\.b: expected an integer, got True"),
@@ -510,7 +514,7 @@ def _check_decodes_or_rejects(cls: Any, payload: bytes) -> None:
         assert again == msg
 
 
-_FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+_FUZZ = fuzz_settings(200)
 
 
 @_FUZZ
@@ -623,7 +627,7 @@ def test_float32_rounding_is_what_scan_applies() -> None:
     ([1, 2, 1.5, 0.0], r"links\[1\]\.loss: 1.5 outside"),
     ([1, 2, 0.0, -1.0], r"links\[1\]\.delay_s"),
     ([1, 5000, 0.0, 0.0], r"links\[1\]\.b"),
-    ([1, 2, 0.0], r"links\[1\]: expected \[a, b, loss, delay_s\]"),
+    ([1, 2, 0.0], r"links\[1\]: expected \[a, b, loss, delay_s, jitter_s\]"),
 ])
 def test_links_decoder_names_the_bad_row(row, why):
     good = Links(3, 0.3, "range", (Link(0, 1, 0.1, 0.02),)).to_bytes()
