@@ -100,12 +100,17 @@ class Navigator:
         rest = float(np.sum(np.linalg.norm(np.diff(pts[k:], axis=0), axis=1))) if pts.shape[0] > k + 1 else 0.0
         return float(d[k]) + rest
 
-    def velocity(self, position: FloatArray, goal: tuple[float, float], speed_mps: float) -> FloatArray:
-        """Toward the waypoint on the plan (or straight at the goal without one) [m/s; world]."""
+    def velocity(self, position: FloatArray, goal: tuple[float, float], speed_mps: float,
+                 scan: FloatArray | None = None) -> FloatArray:
+        """Toward the waypoint on the plan (or straight at the goal without one) [m/s; world].
+
+        ``scan``: the robot's own returns [m; world]; the waypoint must be clear of them too.
+        """
         g = np.asarray(goal, dtype=float)
         target = g
         if self.plan is not None and self.plan_goal == goal and self.plan.points.shape[0] > 1:
-            target = waypoint(self.planner, position, self.plan, self.cfg.planner.lookahead_m)
+            target = waypoint(self.planner, position, self.plan, self.cfg.planner.lookahead_m, scan,
+                              self.cfg.robots.radius_m)
             if float(np.linalg.norm(target - position)) < 0.05:
                 target = g
         delta = target - position

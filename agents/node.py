@@ -437,9 +437,12 @@ class AgentNode:
         if waited and not self.started and not trusted:
             log.warning("robot %d: estimate not trusted after %.1fs; moving on the guard alone (u_c off)",
                         self.robot_id, self.t_s)
-        self.started = self.started or trusted or len(self.alive) == 1 or waited
+        free = self.cfg.agent.controller == "free"  # keeps no line of sight: needs no estimate
+        self.started = self.started or trusted or len(self.alive) == 1 or waited or free
         if self.cfg.agent.controller == "realm":
             u, u_n = self.realm.command(u_c, trusted)
+        elif self.cfg.agent.controller == "free":
+            u, u_n = self.realm.free_command()
         else:
             k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
             u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
@@ -492,7 +495,8 @@ class AgentNode:
         if goal is None or self.position is None:
             return np.zeros(2)
         if self.nav is not None:
-            return self.nav.velocity(self.position, (goal.x_m, goal.y_m), self.cfg.agent.nav_speed_mps)
+            return self.nav.velocity(self.position, (goal.x_m, goal.y_m), self.cfg.agent.nav_speed_mps,
+                                     self.obstacles)
         delta = np.array([goal.x_m, goal.y_m]) - self.position
         dist = float(np.linalg.norm(delta))
         if dist < 1e-9:
@@ -555,9 +559,10 @@ class AgentNode:
                 self.frontier = _GoalSlot(Goal(target.x_m, target.y_m, self.cfg.explore.hold_s), frontier=True)
             return
         goal = self.goal
-        if goal is None and not self.realm.rejoining:
+        if goal is None and not self.realm.rejoining and not self.realm.closing:
             # Nothing to plan for: without a goal the field serves only a lost robot's rejoin
-            # (replanned the tick it gets lost). Growing it every 10 ticks on every follower
+            # and a pulled follower's way round a door jamb (replanned as soon as they need
+            # it). Growing it every 10 ticks on every follower
             # cost 11-25 ms each time (measured; most of a follower's real-time budget).
             return
         self.nav.replan(self.tick, self.position, (goal.x_m, goal.y_m) if goal is not None else None)

@@ -45,6 +45,10 @@ CLOSE_UP_M = 0.3
 """A pulled follower closes up on its parent to this gap between the two robots' discs [m]."""
 
 
+TURN_RAD = (np.deg2rad(25.0), np.deg2rad(50.0), np.deg2rad(75.0))
+"""A refused step is tried turned by these angles, each way, before it is cut (``_turned``)."""
+TIGHT_RANGE_M = 1.5
+"""A follower this close [m] to the keep range of its blocked parent closes up on it."""
 PARENT_SLACK_M = 1.0
 """Range slack [m] of the edge to the current parent in the tree (hysteresis)."""
 VIEW_RING_M = 0.15
@@ -76,6 +80,12 @@ class RealmControl:
         self._slide_sides: dict[int, float] = {}
         self._tree_tick: dict[int, int] = {}
         """Neighbour -> last tick its edge to this robot was a tree edge (``_tree_ids``)."""
+        self._turn_side = 1.0
+        """The way (+1 left, -1 right) the last refused step was turned; tried first next time."""
+        self.closing = False
+        """Closing up on the parent this tick (the planner's field is kept fresh for it)."""
+        self._route_since = -(2**62)
+        """Tick this robot last found a route to the leader after having none (``_tree_ids``)."""
 
     def command(self, u_c: FloatArray, trusted: bool) -> tuple[FloatArray, FloatArray]:
         """realm: own goal or the parent's trail, neighbour repulsion, k_c u_c, then the step guard.
@@ -85,6 +95,7 @@ class RealmControl:
         Returns (command, navigation part).
         """
         zero = np.zeros(2)
+        self.closing = False
         self._update_tree()
         if not self.node.started or self.node.position is None:
             return zero, zero
@@ -104,13 +115,7 @@ class RealmControl:
             u_n = self.node._navigation() * (a.k_n_leader if self.node.role == "leader" else 1.0)
         else:
             u_n = self._follow(peers) if a.follow else np.zeros(2)
-        near = {j: np.array([q.state.x_m, q.state.y_m]) for j, q in peers.items()}
-        others = list(near.values())
-        u_n = slide_past(p, u_n, near, self.node.obstacles, 2 * self.node.cfg.robots.radius_m + 0.6, self._slide_sides)
-        self._slide_sides = {j: v for j, v in self._slide_sides.items() if j in near and np.linalg.norm(
-            near[j] - p) < 2 * self.node.cfg.robots.radius_m + 1.0}
-        u_n = u_n + repulsion(p, others, reach_m=2 * self.node.cfg.robots.radius_m + 0.5, gain=0.5)
-        u_n = slide_along_walls(p, u_n, self.node.obstacles, self.node.cfg.robots.radius_m + 0.25)
+        u_n, others = self._avoid(p, u_n, peers)
         # u_c only nudges: near walls 1 / (lambda2 - lambda2_min)^2 can be large and would
         # override the navigation (robots dithered in place in a 2.5 m maze corridor).
         push = a.k_c * u_c if trusted else np.zeros(2)
@@ -132,8 +137,63 @@ class RealmControl:
         if scale < 1.0:
             self.guard_refusals += 1
             log.debug("robot %d: step cut to %.3g (%s)", self.node.robot_id, scale, why)
+            turned = self._turned(p, u, kept, others, peers) if a.guard else None
+            if turned is not None:
+                u, scale = turned, 1.0
+                self.last_guard = why + " (turned)"
         out: FloatArray = u * scale
         return out, u_n
+
+    def _avoid(self, p: FloatArray, u_n: FloatArray, peers: dict[int, _Peer]) -> tuple[FloatArray, list[FloatArray]]:
+        """``u_n`` slid past teammates and along walls, with teammate repulsion; and their positions."""
+        radius = self.node.cfg.robots.radius_m
+        near = {j: np.array([q.state.x_m, q.state.y_m]) for j, q in peers.items()}
+        others = list(near.values())
+        u_n = slide_past(p, u_n, near, self.node.obstacles, 2 * radius + 0.6, self._slide_sides)
+        self._slide_sides = {j: v for j, v in self._slide_sides.items()
+                             if j in near and np.linalg.norm(near[j] - p) < 2 * radius + 1.0}
+        u_n = u_n + repulsion(p, others, reach_m=2 * radius + 0.5, gain=0.5)
+        return slide_along_walls(p, u_n, self.node.obstacles, radius + 0.25), others
+
+    def free_command(self) -> tuple[FloatArray, FloatArray]:
+        """free: to its own goal on its own plan, teammates and walls avoided, no line of sight kept.
+
+        The reference "the same task without the LoS constraint": every robot with a goal
+        drives to it at once, whatever its role. Returns (command, navigation part).
+        """
+        zero = np.zeros(2)
+        p = self.node.position
+        if p is None or self.node.goal is None:
+            return zero, zero
+        u_n = self.node._navigation()
+        u, others = self._avoid(p, u_n, self.node.fresh_peers())
+        u = combine_command(zero, u, 1.0, 1.0, self.node.cfg.robots.u_max_mps)
+        scale, _ = guard_step(p, u * self.node.cfg.run.dt_s, [], others, self.node.obstacles,
+                              self.node.cfg.robots.radius_m, self.guard)
+        out: FloatArray = u * scale
+        return out, u_n
+
+    def _turned(self, p: FloatArray, u: FloatArray, kept: list[tuple[FloatArray, float]], others: list[FloatArray],
+                peers: dict[int, _Peer]) -> FloatArray | None:
+        """``u`` turned by the smallest of ``TURN_RAD`` (either way) at which the guard takes it whole.
+
+        The guard only shortens a step; a leader whose straight step would cut a child's line
+        of sight at a door jamb stood still for good, where a step a little to the side keeps
+        the edge and still makes way (measured: office spread runs jammed at doors). The way
+        turned last time is tried first, so a robot does not zigzag. None: no turn is taken.
+        """
+        dt = self.node.cfg.run.dt_s
+        radius = self.node.cfg.robots.radius_m
+        for angle in TURN_RAD:
+            for side in (self._turn_side, -self._turn_side):
+                c: FloatArray = rot2(side * angle) @ u
+                if guard_step(p, c * dt, kept, others, self.node.obstacles, radius, self.guard)[0] < 1.0:
+                    continue
+                if self._seen_scale(p, c * dt, 1.0, peers) < 1.0:
+                    continue
+                self._turn_side = side
+                return c
+        return None
 
     def _seen_scale(self, p: FloatArray, step: FloatArray, scale: float, peers: dict[int, _Peer]) -> float:
         """The largest of scale, scale/2, scale/4, scale/8, 0 at which no tree neighbour sees less of us.
@@ -213,6 +273,8 @@ class RealmControl:
         }
         is_leader = self.node.role == "leader" and self.node.goal is not None
         cost, parent, hops = choose_route(self.node.robot_id, is_leader, offers, len(self.node.alive))
+        if hops >= 0 > self.hops:
+            self._route_since = self.node.tick
         self.hops, self.route_cost = hops, cost
         self.lost_ticks = self.lost_ticks + 1 if hops < 0 else 0
         if parent != self.parent:
@@ -235,10 +297,27 @@ class RealmControl:
         found themselves just beyond the keep range of the robot they had followed, with no
         route left (measured: the one disconnection of a spread-targets run). Such an edge
         stays guarded, with its slack, until the new tree has formed.
+
+        Likewise, just after this robot found a route (a new leader, or a tree forming after a
+        spell without one), a neighbour still without a route is about to join through it:
+        its edge is guarded too. Otherwise a robot made leader after a spell with no leader
+        drove off before anyone was its child and cut the team (measured, office spread run).
         """
         me, now, window = self.node.robot_id, self.node.tick, self._sticky_ticks()
+        joining = self.hops >= 0 and now - self._route_since <= window
         return {j for j, q in peers.items()
-                if j == self.parent or q.state.parent == me or now - self._tree_tick.get(j, -(2**62)) <= window}
+                if j == self.parent or q.state.parent == me or now - self._tree_tick.get(j, -(2**62)) <= window
+                or (joining and q.state.hops < 0 and self._sees(q.state))}
+
+    def _sees(self, q: State) -> bool:
+        """``q`` is within the keep range and in this robot's own line of sight (``_linked``'s test)."""
+        p = self.node.position
+        if p is None:
+            return False
+        other = np.array([q.x_m, q.y_m])
+        d = float(np.linalg.norm(other - p))
+        clear = segment_clearance(self.node.obstacles, p, other)
+        return 0.0 < d <= self.guard.keep_range_m and clear >= TREE_CLEARANCE_M
 
     def _sticky_ticks(self) -> int:
         """How long an edge stays guarded after it left the tree: twice the re-rooting grace."""
@@ -261,20 +340,44 @@ class RealmControl:
         return kept
 
     def _close_up(self, parent: FloatArray) -> FloatArray | None:
-        """Pulled by the parent (its step would break our edge): straight toward it.
+        """Pulled by the parent (its step would break our edge): toward it, down to ``CLOSE_UP_M``.
 
-        Down to ``CLOSE_UP_M`` between the discs, if the way is clear; None otherwise.
+        Straight if the way is clear, else along the map's plan to it (a door jamb between the
+        two: the straight close-up could not start, and the chain stood still; measured, office
+        spread run). None when there is neither.
         """
         p = self.node.position
         assert p is not None
         delta = parent - p
         d = float(np.linalg.norm(delta))
         gap = 2 * self.node.cfg.robots.radius_m + CLOSE_UP_M
-        if d <= gap or segment_clearance(self.node.obstacles, p, parent) < self.node.cfg.robots.radius_m:
+        if d <= gap:
             return None
         speed = min(self.node.cfg.agent.follow_speed_mps, (d - gap) / self.node.cfg.run.dt_s)
-        out: FloatArray = delta / d * speed
-        return out
+        if segment_clearance(self.node.obstacles, p, parent) >= self.node.cfg.robots.radius_m:
+            out: FloatArray = delta / d * speed
+            return out
+        self.closing = True
+        nav = self.node.nav
+        if nav is None or not nav.field_fresh(self.node.tick):
+            return None
+        plan = nav.planner.path_to(parent, gap)
+        if plan is None or plan.points.shape[0] < 2:
+            return None
+        target = waypoint(nav.planner, p, plan, self.node.cfg.planner.lookahead_m) - p
+        norm = float(np.linalg.norm(target))
+        if norm < 1e-6:
+            return None
+        step: FloatArray = target / norm * min(speed, norm / self.node.cfg.run.dt_s)
+        return step
+
+    def _tight(self, parent: FloatArray) -> bool:
+        """The edge to the parent is near the keep range, or its line of sight near the margin."""
+        p = self.node.position
+        assert p is not None
+        if float(np.linalg.norm(parent - p)) > self.guard.keep_range_m - TIGHT_RANGE_M:
+            return True
+        return segment_clearance(self.node.obstacles, p, parent) < 2 * self.guard.margin_m
 
     @property
     def rejoining(self) -> bool:
@@ -320,7 +423,10 @@ class RealmControl:
             return np.zeros(2)
         trail = st.trail_points()
         parent = np.array([st.x_m, st.y_m])
-        if st.pull == self.node.robot_id and self.parent in peers:
+        # Pulled: the parent's step would break this edge. The parent names one child only
+        # (the nearest); another child whose own edge is tight closes up too, or the parent
+        # stayed stuck on it (a child at the keep range; measured, office spread run).
+        if st.pull == self.node.robot_id or (st.pull != -1 and self._tight(parent)):
             closer = self._close_up(parent)
             if closer is not None:
                 return closer

@@ -195,7 +195,7 @@ def _eval(args: argparse.Namespace) -> int:
     except evaluate.SuiteError as exc:
         print(f"realm eval: {exc}", file=sys.stderr)
         return 2
-    print(evaluate.markdown(table))
+    print((out / "table.md").read_text() if table else "(no runs)")
     print(f"table: {out / 'table.md'} and {out / 'table.csv'}")
     return 0
 

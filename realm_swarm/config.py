@@ -252,7 +252,9 @@ class AgentConfig:
     """Pipelined exchange: longest wait [s, wall] for a linked neighbour's previous-tick state."""
     controller: str = "realm"
     """``realm`` (trail-following followers, a step guard on the tree edges to the leader, plus
-    k_c u_c) or ``paper`` (the printed method: k_c u_c + k_n u_n with role-based k_n)."""
+    k_c u_c), ``paper`` (the printed method: k_c u_c + k_n u_n with role-based k_n) or ``free``
+    (no line of sight kept: every robot to its own goal, avoiding walls and teammates; the
+    reference for the same task without the LoS constraint)."""
     standoff_m: float = 0.7
     """realm: a follower steers to its parent's trail no closer than this to the parent [m]."""
     follow_speed_mps: float = 0.8
@@ -281,8 +283,8 @@ class AgentConfig:
             _positive(f"agent.{name}", getattr(self, name))
         _positive("agent.k_c", self.k_c, allow_zero=True)
         _positive("agent.lambda2_min", self.lambda2_min, allow_zero=True)
-        if self.controller not in ("realm", "paper"):
-            raise ConfigError(f"agent.controller: must be 'realm' or 'paper', got {self.controller!r}")
+        if self.controller not in ("realm", "paper", "free"):
+            raise ConfigError(f"agent.controller: must be 'realm', 'paper' or 'free', got {self.controller!r}")
         _positive("agent.standoff_m", self.standoff_m)
         _positive("agent.follow_speed_mps", self.follow_speed_mps)
         _positive("agent.uc_max_mps", self.uc_max_mps, allow_zero=True)

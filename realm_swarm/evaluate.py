@@ -18,7 +18,10 @@ Each run steps the robot nodes in process against the simulator in lockstep (the
 code and message encodings as the processes; ``InProcessTeam``) and writes
 ``OUT/<scenario>/<variant>/seed<k>/summary.json``. A variant ``alone`` is run automatically
 per scenario and seed: robot 0 by itself with the same goals, the time the team's time is
-compared with. The table (``table.md``, ``table.csv``) aggregates per scenario and variant.
+compared with. A suite whose robots all have goals of their own names its reference instead,
+``baseline = "no-los"`` (one of its variants, e.g. the same task without the LoS constraint),
+and no ``alone`` is run. The table (``table.md``, ``table.csv``) aggregates per scenario and
+variant.
 """
 
 from __future__ import annotations
@@ -68,12 +71,14 @@ class Suite:
     ticks: int
     scenarios: tuple[Scenario, ...]
     variants: tuple[Variant, ...]
+    baseline: str = "alone"
+    """The variant every time is compared with: ``alone`` (run automatically) or one of ``variants``."""
 
 
 def load_suite(path: Path) -> Suite:
     """Parse and check a suite file."""
     data = read_toml_file(path, "suite", SuiteError)
-    unknown = set(data) - {"seeds", "ticks", "scenario", "variant"}
+    unknown = set(data) - {"seeds", "ticks", "scenario", "variant", "baseline"}
     if unknown:
         raise SuiteError(f"{path}: unknown key(s) {sorted(unknown)}")
     seeds = data.get("seeds", [1])
@@ -106,7 +111,10 @@ def load_suite(path: Path) -> Suite:
     names = [v.name for v in variants]
     if "alone" in names or len(set(names)) != len(names):
         raise SuiteError(f"{path}: variant names must be distinct and not 'alone' (reserved)")
-    return Suite(tuple(seeds), ticks, scenarios, variants)
+    baseline = data.get("baseline", "alone")
+    if baseline != "alone" and baseline not in names:
+        raise SuiteError(f"{path}: baseline {baseline!r} is not one of the variants {names}")
+    return Suite(tuple(seeds), ticks, scenarios, variants, baseline)
 
 
 def run_one(config: Path, overrides: list[str], seed: int, ticks: int, progress: Progress | None = None
@@ -179,10 +187,11 @@ def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] |
     """Run every (scenario, variant, seed) of the suite; write summaries and the table (``show``: progress)."""
     suite = load_suite(path)
     if seeds:
-        suite = Suite(tuple(seeds), suite.ticks, suite.scenarios, suite.variants)
+        suite = Suite(tuple(seeds), suite.ticks, suite.scenarios, suite.variants, suite.baseline)
     rows: list[dict[str, Any]] = []
-    jobs = [(s, v) for s in suite.scenarios for v in (Variant("alone", ("robots.count=1",)), *suite.variants)]
-    wanted = None if only is None else {*only.split(","), "alone"}
+    auto = (Variant("alone", ("robots.count=1",)),) if suite.baseline == "alone" else ()
+    jobs = [(s, v) for s in suite.scenarios for v in (*auto, *suite.variants)]
+    wanted = None if only is None else {*only.split(","), suite.baseline}
     unknown = set() if wanted is None else wanted - {v.name for v in suite.variants} - {"alone"}
     if unknown:
         raise SuiteError(f"{path}: no variant(s) {sorted(unknown)} in the suite")
@@ -212,8 +221,8 @@ def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] |
                 "[%d/%d] %s / %s / seed %d: %s  (eta %.0fs)", done, total, scenario.name, variant.name, seed,
                 _short(summary), elapsed / done * (total - done),
             )
-    table = aggregate(rows)
-    write_table(table, out)
+    table = aggregate(rows, suite.baseline)
+    write_table(table, out, suite.baseline)
     return table
 
 
@@ -224,11 +233,15 @@ def _short(s: dict[str, Any]) -> str:
             f"collisions {s['collisions']} time {s['done_at_s']}")
 
 
-def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (scenario, variant): the runs' outcomes and the time against ``alone``."""
+def aggregate(rows: list[dict[str, Any]], baseline: str = "alone") -> list[dict[str, Any]]:
+    """One row per (scenario, variant): the runs' outcomes and the time against ``baseline``'s.
+
+    ``time_vs_alone_max`` keeps its name for every baseline (the CSV's column); the markdown
+    header names the baseline.
+    """
     alone: dict[tuple[str, int], float] = {}
     for r in rows:
-        if r["variant"] == "alone" and r.get("done_at_s"):
+        if r["variant"] == baseline and r.get("done_at_s"):
             alone[(r["scenario"], r["seed"])] = float(r["done_at_s"])
     out = []
     keys = list(dict.fromkeys((r["scenario"], r["variant"]) for r in rows))
@@ -270,7 +283,7 @@ def _mean(values: list[Any]) -> float | None:
     return float(np.mean(got)) if got else None
 
 
-def write_table(table: list[dict[str, Any]], out: Path) -> None:
+def write_table(table: list[dict[str, Any]], out: Path, baseline: str = "alone") -> None:
     """``table.csv`` and ``table.md`` in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     if not table:
@@ -279,11 +292,11 @@ def write_table(table: list[dict[str, Any]], out: Path) -> None:
         writer = csv.DictWriter(f, fieldnames=list(table[0]))
         writer.writeheader()
         writer.writerows(table)
-    (out / "table.md").write_text(markdown(table))
+    (out / "table.md").write_text(markdown(table, baseline))
 
 
-def markdown(table: list[dict[str, Any]]) -> str:
-    """The table as markdown."""
+def markdown(table: list[dict[str, Any]], baseline: str = "alone") -> str:
+    """The table as markdown (the time column against ``baseline``)."""
     def fmt(v: Any, pct: bool = False) -> str:
         if v is None:
             return "-"
@@ -292,7 +305,7 @@ def markdown(table: list[dict[str, Any]]) -> str:
         return f"{v:.2f}" if isinstance(v, float) else str(v)
 
     head = ("| scenario | variant | N | done | goals | connected mean / min | LoS losses | min lambda2 | collisions "
-            "| false edges | time [s] | time / alone (max) | coverage mean / min | t90 [s] | spread [m] |")
+            f"| false edges | time [s] | time / {baseline} (max) | coverage mean / min | t90 [s] | spread [m] |")
     lines = [head, "|" + "---|" * 15]
     for r in table:
         lines.append(

@@ -19,6 +19,7 @@ from numba import njit
 from scipy import ndimage
 
 from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray
+from realm_swarm.follow import segment_clearance
 from realm_swarm.mapping import GridSpec
 
 _SQRT2 = math.sqrt(2.0)
@@ -208,11 +209,15 @@ class GridPlanner:
         return not bool(self.blocked[cells[:, 0], cells[:, 1]].any())
 
 
-def waypoint(planner: GridPlanner, position: FloatArray, plan: Plan, lookahead_m: float) -> FloatArray:
+def waypoint(planner: GridPlanner, position: FloatArray, plan: Plan, lookahead_m: float,
+             scan: FloatArray | None = None, clearance_m: float = 0.0) -> FloatArray:
     """The farthest point of ``plan`` within ``lookahead_m`` (path length) the robot reaches straight.
 
-    Falls back to the path's next cell when no farther point is in straight reach.
-    ``position`` (2,) [m; world] is only used when the path is empty.
+    Straight on the map, and, with ``scan`` (M, 2) [m; world], also clear of the robot's own
+    scan returns by ``clearance_m``: a thin wall the map has not marked yet (seen end-on)
+    let a waypoint through it win, and the robot pressed against the wall for good
+    (measured, office). Falls back to the path's next cell when no farther point is in
+    straight reach. ``position`` (2,) [m; world] is only used when the path is empty.
     """
     pts = plan.points
     if pts.shape[0] == 0:
@@ -223,7 +228,8 @@ def waypoint(planner: GridPlanner, position: FloatArray, plan: Plan, lookahead_m
     last = int(np.searchsorted(along, lookahead_m, side="right")) - 1
     # From the path's first cell: the robot itself may stand in the blocked band by a wall.
     for k in range(max(last, 0), 0, -1):
-        if planner.segment_free(pts[0], pts[k]):
+        if planner.segment_free(pts[0], pts[k]) and (
+                scan is None or segment_clearance(scan, np.asarray(position, dtype=float), pts[k]) >= clearance_m):
             pick: FloatArray = pts[k]
             return pick
     nxt: FloatArray = pts[min(1, pts.shape[0] - 1)]

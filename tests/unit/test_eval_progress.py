@@ -1,4 +1,8 @@
-from realm_swarm.evaluate import run_suite
+from pathlib import Path
+
+import pytest
+
+from realm_swarm.evaluate import SuiteError, aggregate, load_suite, run_suite
 
 
 def test_eval_shows_plain_progress_lines_per_run(tmp_path, capsys):
@@ -15,3 +19,39 @@ def test_eval_shows_plain_progress_lines_per_run(tmp_path, capsys):
     assert any(line.startswith("[1/2] tiny/alone/seed1  t=") for line in lines), err
     assert any(line.startswith("[2/2] tiny/realm/seed1  t=1.5/2s") and "goals " in line for line in lines), err
     assert "\r" not in err
+
+
+def _suite(tmp_path, extra: str) -> Path:
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('[robots]\ncount = 2\n'
+                        "[[agent.goals]]\nrobot = 0\nx = 4.0\ny = 6.0\n"
+                        "[[agent.goals]]\nrobot = 1\nx = 5.0\ny = 6.0\n")
+    suite = tmp_path / "suite.toml"
+    suite.write_text(f'seeds = [1]\nticks = 5\n{extra}[[scenario]]\nname = "tiny"\nconfig = "s.toml"\n'
+                     '[[variant]]\nname = "realm"\n[[variant]]\nname = "free"\nset = ["agent.k_c=0.0"]\n')
+    return suite
+
+
+def test_a_named_baseline_replaces_the_automatic_robot_alone(tmp_path):
+    """Robot 1 has goals too: 'alone' (robot 0 by itself) cannot run; the suite names its reference."""
+    table = run_suite(_suite(tmp_path, 'baseline = "free"\n'), tmp_path / "out", show=False)
+    assert [r["variant"] for r in table] == ["realm", "free"]
+    assert all(r["failed"] == 0 for r in table)
+    assert "time / free (max)" in (tmp_path / "out" / "table.md").read_text()
+
+
+def test_an_unknown_baseline_is_refused_by_name(tmp_path):
+    with pytest.raises(SuiteError, match="baseline 'nope' is not one of the variants"):
+        load_suite(_suite(tmp_path, 'baseline = "nope"\n'))
+
+
+def test_times_are_compared_with_the_baseline_of_the_same_seed():
+    rows = [
+        {"scenario": "s", "variant": v, "seed": seed, "status": "completed", "done_at_s": t, "robots": 4,
+         "goals_reached": 2, "goals_total": 2, "connected_fraction": 1.0, "collisions": 0, "false_edges": 0,
+         "guard_cuts": 0, "min_true_lambda2": 1.0, "coverage": 0.5, "spread_mean_m": 3.0}
+        for v, seed, t in (("realm", 1, 30.0), ("free", 1, 20.0), ("realm", 2, 30.0), ("free", 2, 10.0))
+    ]
+    table = {r["variant"]: r for r in aggregate(rows, "free")}
+    assert table["realm"]["time_vs_alone_max"] == 3.0
+    assert table["free"]["time_vs_alone_max"] == 1.0
