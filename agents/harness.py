@@ -65,7 +65,7 @@ class InProcessTeam:
     def step(self) -> TickLog:
         """One lockstep tick."""
         obs = self.sim.sense()
-        links = Links(obs.tick, obs.t_s, self.cfg.radio.model, obs.links).to_bytes()
+        links = Links(obs.tick, obs.t_s, self.cfg.radio.model, obs.links, obs.forming).to_bytes()
         lidar = self.sim.lidar
         live = self.live_nodes()
         for node in live:

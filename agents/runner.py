@@ -26,6 +26,7 @@ import zenoh
 from agents import joining
 from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
 from agents.node import AgentNode
+from agents.peer_links import PeerSubscriptions
 from realm_swarm import follow, keys, mapping, planner
 from realm_swarm.config import Config
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan
@@ -82,13 +83,34 @@ class AgentRunner:
         self._answered: tuple[int, bytes | None, bytes] | None = None
         """(tick, cmd_vel, telemetry) last sent: a lockstep resend of that tick's scan gets them again."""
         s = self.swarm
-        own = [] if vehicle is not None else [keys.robot(s, self.me, "scan"), keys.robot(s, self.me, "odom")]
-        for key in (*own, keys.robot(s, self.me, "goal"), keys.sim(s, "links"), keys.sim(s, "clock"),
-                    keys.robots_all(s, "state"), keys.robots_all(s, "est"), keys.robots_all(s, "map")):
+        # The sim's scan carries the odometry of its tick (robot/<id>/odom is not needed here).
+        own = [] if vehicle is not None else [keys.robot(s, self.me, "scan")]
+        self.peer_topics: tuple[keys.RobotTopic, ...] = ("state", "map") if node.pipelined else ("state", "est", "map")
+        """A teammate's keys this robot reads (``est`` carries the sync exchange's rounds)."""
+        self._bulk_peers = node.pipelined
+        """Pipelined: teammates' messages are only read at the next tick (the scan starts it),
+        so they need not wake the loop; they go through zenoh's cheaper FIFO channels."""
+        self.peer_subs: PeerSubscriptions | None = None
+        """With the simulated radio: one subscription per peer in reach instead of wildcards."""
+        peer_keys = [keys.robots_all(s, topic) for topic in self.peer_topics]
+        if cfg.radio.filter:
+            self.peer_subs = PeerSubscriptions(self.me, self._subscribe_peer, self._unsubscribe_peer)
+            peer_keys = []
+        for key in (*own, keys.robot(s, self.me, "goal"), keys.sim(s, "links"), keys.sim(s, "clock")):
             bus.subscribe(key)
+        for key in peer_keys:
+            bus.subscribe(key, bulk=self._bulk_peers)
         bus.subscribe_liveliness(keys.alive_all(s))
         self._queryable = bus.session.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
         bus.declare_token(keys.alive(s, self.me))
+
+    def _subscribe_peer(self, peer: int) -> None:
+        for topic in self.peer_topics:
+            self.bus.subscribe(keys.robot(self.swarm, peer, topic), bulk=self._bulk_peers)
+
+    def _unsubscribe_peer(self, peer: int) -> None:
+        for topic in self.peer_topics:
+            self.bus.unsubscribe(keys.robot(self.swarm, peer, topic))
 
     def _on_query(self, query: zenoh.Query) -> None:
         # Zenoh thread: hand the goal to the loop and wait briefly for its verdict.
@@ -140,6 +162,8 @@ class AgentRunner:
             if item.key.endswith("/sim/links"):
                 self.pending.links = Links.from_bytes(item.payload)
                 self.node.on_links(self.pending.links)
+                if self.peer_subs is not None:
+                    self.peer_subs.update(self.pending.links)
                 return
             key = keys.parse_robot(item.key)
             if key.topic == "goal":
@@ -147,7 +171,10 @@ class AgentRunner:
             elif key.topic == "odom":
                 self.pending.odom = Odom.from_bytes(item.payload)
             elif key.topic == "scan":
-                self.pending.scan = Scan.from_bytes(item.payload)
+                scan = Scan.from_bytes(item.payload)
+                self.pending.scan = scan
+                if scan.odom is not None:
+                    self.pending.odom = scan.odom
             elif key.topic in ("state", "est", "map") and key.robot_id != self.me:
                 if self.cfg.radio.filter and self.node.radio.delays(key.robot_id):
                     self.node.radio.offer(key.robot_id, item, time.monotonic())  # handled when due (drain)
@@ -358,6 +385,18 @@ class AgentRunner:
         self._had_peers = self._had_peers or fresh
         return self._had_peers and not fresh and len(self.node.alive) > 1
 
+    def traffic_report(self) -> str:
+        """Messages received per robot-tick by topic (``state``, ``scan``, ``sim/links`` ...), for the log."""
+        ticks = max(self.node.tick + 1, 1)
+        by_topic: dict[str, int] = {}
+        for key, n in self.bus.recv_msgs.items():
+            topic = key.split("/", 2)[2] if key.startswith("realm/") else key
+            topic = topic.split("/", 2)[2] if topic.startswith("robot/") else topic
+            by_topic[topic] = by_topic.get(topic, 0) + n
+        per_tick = ", ".join(f"{t} {n / ticks:.2f}" for t, n in sorted(by_topic.items()))
+        subs = f"; peer subscription changes {self.peer_subs.changes}" if self.peer_subs is not None else ""
+        return f"robot {self.me}: {ticks} ticks, received per tick: {per_tick}{subs}; radio {self.node.radio.stats}"
+
     def run(self, stop: threading.Event) -> None:
         """Until ``stop``: tick whenever a new scan (with its odometry) has arrived."""
         while not stop.is_set():
@@ -380,6 +419,7 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
     stop = stop or threading.Event()
     bus: Bus | None = None
     vehicle: MavlinkVehicle | None = None
+    runner: AgentRunner | None = None
     try:
         from sim_server.sim import load_world
 
@@ -418,6 +458,8 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
         log.error("robot %d failed: %s", robot_id, exc)
         return 1
     finally:
+        if runner is not None:
+            log.info("%s", runner.traffic_report())
         if vehicle is not None:
             vehicle.close()
         if bus is not None and not bus.close_within(3.0):

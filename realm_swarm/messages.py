@@ -52,6 +52,10 @@ class Scan:
     """(B,) [m]; ``>= max_range_m`` is no return."""
     robot_hit: BoolArray = field(repr=False)
     """(B,) True where the return is another robot's body."""
+    odom: Odom | None = None
+    """The robot's odometry of the same tick, riding along (the sim's scans carry it, so a robot
+    needs one message per tick, not two; ``robot/<id>/odom`` is still published). Its
+    ``robot_id``, ``tick`` and ``t_s`` are the scan's."""
 
     @property
     def angles_rad(self) -> FloatArray:
@@ -73,6 +77,7 @@ class Scan:
                 "max_range_m": self.max_range_m,
                 "ranges_m": f32_bytes(self.ranges_m),
                 "robot_hit": bits_bytes(self.robot_hit),
+                **({} if self.odom is None else {"odom": self.odom.motion()}),
             },
         )
 
@@ -83,15 +88,25 @@ class Scan:
         ranges = get_f32_array(cls.KIND, d, "ranges_m", MAX_BEAMS, lo=0.0)
         if ranges.size < 8:
             raise DecodeError(f"{cls.KIND}.ranges_m: needs at least 8 beams, got {ranges.size}")
+        robot_id = get_int(cls.KIND, d, "robot_id", 0, MAX_ROBOTS - 1)
+        tick = get_int(cls.KIND, d, "tick", 0, MAX_TICK)
+        t_s = get_float(cls.KIND, d, "t_s", 0.0)
+        odom = None
+        if "odom" in d:
+            motion = d["odom"]
+            if not isinstance(motion, dict):
+                raise DecodeError(f"{cls.KIND}.odom: expected a map, got {type(motion).__name__}")
+            odom = Odom.from_motion(f"{cls.KIND}.odom", robot_id, tick, t_s, motion)
         return cls(
-            get_int(cls.KIND, d, "robot_id", 0, MAX_ROBOTS - 1),
-            get_int(cls.KIND, d, "tick", 0, MAX_TICK),
-            get_float(cls.KIND, d, "t_s", 0.0),
+            robot_id,
+            tick,
+            t_s,
             get_float(cls.KIND, d, "angle_min_rad", -10.0, 10.0),
             get_float(cls.KIND, d, "angle_increment_rad", 1e-6, 1.0),
             get_float(cls.KIND, d, "max_range_m", 1e-3, 1e4),
             ranges,
             get_bits(cls.KIND, d, "robot_hit", ranges.size),
+            odom,
         )
 
 
@@ -118,10 +133,22 @@ class Odom:
         """Decode and validate."""
         d = unpack(cls.KIND, payload)
         k = cls.KIND
+        return cls.from_motion(
+            k, get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1), get_int(k, d, "tick", 0, MAX_TICK),
+            get_float(k, d, "t_s", 0.0), d,
+        )
+
+    def motion(self) -> dict[str, float]:
+        """Pose and velocity fields only (what a scan carries)."""
+        return {"x_m": self.x_m, "y_m": self.y_m, "yaw_rad": self.yaw_rad, "vx_mps": self.vx_mps, "vy_mps": self.vy_mps}
+
+    @classmethod
+    def from_motion(cls, k: str, robot_id: int, tick: int, t_s: float, d: dict[str, Any]) -> Odom:
+        """Validate the pose and velocity fields of ``d`` (``k`` names it in errors)."""
         return cls(
-            get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
-            get_int(k, d, "tick", 0, MAX_TICK),
-            get_float(k, d, "t_s", 0.0),
+            robot_id,
+            tick,
+            t_s,
             get_float(k, d, "x_m", -1e6, 1e6),
             get_float(k, d, "y_m", -1e6, 1e6),
             get_float(k, d, "yaw_rad", -100.0, 100.0),
@@ -200,18 +227,28 @@ class Link:
 
 @dataclass(frozen=True)
 class Links:
-    """Which pairs the radio joins at tick ``tick`` (model ``range``, ``range+los`` or ``none``)."""
+    """Which pairs the radio joins at tick ``tick`` (model ``range``, ``range+los`` or ``none``).
+
+    ``forming``: pairs (a < b) the radio reaches this tick whose link is new (down for more than
+    ``radio.RELINK_TICKS`` ticks, or never up): it carries messages from the next tick on. An
+    agent subscribes to a forming peer's keys now, so its first message is heard (Zenoh
+    delivers only to declared subscribers, and a declaration takes a moment to spread).
+    """
 
     KIND: ClassVar[str] = "links"
     tick: int
     t_s: float
     model: str
     links: tuple[Link, ...]
+    forming: tuple[tuple[int, int], ...] = ()
 
     def to_bytes(self) -> bytes:
         """Encode."""
         rows = [[link.a, link.b, link.loss, link.delay_s, link.jitter_s] for link in self.links]
-        return pack(self.KIND, {"tick": self.tick, "t_s": self.t_s, "model": self.model, "links": rows})
+        d: dict[str, Any] = {"tick": self.tick, "t_s": self.t_s, "model": self.model, "links": rows}
+        if self.forming:
+            d["forming"] = [[a, b] for a, b in self.forming]
+        return pack(self.KIND, d)
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> Links:
@@ -240,7 +277,22 @@ class Links:
         model = get_str(k, d, "model", 32)
         if model not in RADIO_MODELS:
             raise DecodeError(f"{k}.model: {model!r} is not one of {list(RADIO_MODELS)}")
-        return cls(tick, t_s, model, tuple(links))
+        return cls(tick, t_s, model, tuple(links), _pairs(f"{k}.forming", d.get("forming", [])))
+
+
+def _pairs(where: str, rows: Any) -> tuple[tuple[int, int], ...]:
+    """Robot pairs [[a, b], ...] as sorted tuples; DecodeError on anything else."""
+    if not isinstance(rows, list) or len(rows) > MAX_ROBOTS * 64:
+        raise DecodeError(f"{where}: expected a list of at most {MAX_ROBOTS * 64} pairs")
+    out = []
+    for n, row in enumerate(rows):
+        if type(row) is not list or len(row) != 2:
+            raise DecodeError(f"{where}[{n}]: expected [a, b]")
+        a, b = row
+        if type(a) is not int or type(b) is not int or a == b or not (0 <= a < MAX_ROBOTS and 0 <= b < MAX_ROBOTS):
+            raise DecodeError(f"{where}[{n}]: expected two different robot ids in [0, {MAX_ROBOTS})")
+        out.append((min(a, b), max(a, b)))
+    return tuple(out)
 
 
 def _links_fast(rows: list[Any]) -> list[Link] | None:

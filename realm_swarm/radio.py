@@ -18,6 +18,12 @@ from realm_swarm.messages import Links
 
 T = TypeVar("T")
 
+RELINK_TICKS = 20
+"""A pair out of reach for more than this many sim ticks forms a new link when it is back in reach:
+the sim lists it as forming for one tick (it carries nothing yet), and an agent keeps its
+subscription to a peer for this many ticks after their link was last up or forming, so a link
+that comes back sooner finds the subscription in place."""
+
 
 @dataclass
 class RadioStats:

@@ -25,6 +25,9 @@ log = logging.getLogger("realm.transport")
 
 HANDSHAKE_TIMEOUT_MS = 2000
 """Zenoh link open/accept timeout [ms] (``zenoh_config``)."""
+BULK_CAPACITY = 1024
+"""Samples a bulk subscription holds before zenoh's receive thread waits for the reader (about 50 s
+of one teammate's states and map deltas at 10 Hz)."""
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,9 @@ class Bus:
         self.inbox: queue.Queue[Inbound] = queue.Queue()
         self._publishers: dict[str, Any] = {}
         self._handles: list[Any] = []
+        self._subscribers: dict[str, Any] = {}
+        self._bulk: tuple[Any, ...] = ()
+        """Subscribers with a zenoh FIFO channel, polled by ``drain`` (see ``subscribe``)."""
         self._lock = threading.Lock()
         self.sent_msgs: Counter[str] = Counter()
         self.sent_bytes: Counter[str] = Counter()
@@ -86,18 +92,36 @@ class Bus:
         """Pass queued samples to ``handle``, waiting up to ``timeout_s`` for the first one.
 
         Returns when the queue is empty or after ``budget_s`` of handling, so a flood of
-        messages can never keep the caller from checking its stop flag.
+        messages can never keep the caller from checking its stop flag. Bulk samples are
+        handled first, and again before each queued one: a queued sample that arrived after a
+        bulk one is handled after it (zenoh fills a FIFO channel on its receive thread before
+        it dispatches a later sample to a callback), so the order of arrival is kept.
         """
+        if self._bulk and self._poll_bulk(handle):
+            timeout_s = 0.0
         try:
-            handle(self.inbox.get(timeout=max(timeout_s, 0.0)))
+            item = self.inbox.get(timeout=max(timeout_s, 0.0))
         except queue.Empty:
             return
+        self._poll_bulk(handle)
+        handle(item)
         end = time.monotonic() + budget_s
         while time.monotonic() < end:
             try:
-                handle(self.inbox.get_nowait())
+                item = self.inbox.get_nowait()
             except queue.Empty:
                 return
+            self._poll_bulk(handle)
+            handle(item)
+
+    def _poll_bulk(self, handle: Callable[[Inbound], None]) -> int:
+        """Handle every sample waiting in the bulk subscriptions' channels; returns how many."""
+        n = 0
+        for sub in self._bulk:
+            while (sample := sub.try_recv()) is not None:
+                handle(self._inbound(sample))
+                n += 1
+        return n
 
     def put(self, key: str, payload: bytes) -> None:
         """Publish ``payload`` on ``key`` (publisher declared on first use)."""
@@ -109,9 +133,35 @@ class Bus:
         self.sent_msgs[key] += 1
         self.sent_bytes[key] += len(payload)
 
-    def subscribe(self, key_expr: str) -> None:
-        """Deliver samples matching ``key_expr`` to ``inbox``."""
-        self._handles.append(self.session.declare_subscriber(key_expr, self._on_sample))
+    def subscribe(self, key_expr: str, bulk: bool = False) -> None:
+        """Deliver samples matching ``key_expr`` to ``inbox`` (once: a second call is a no-op).
+
+        ``bulk``: into a zenoh FIFO channel that ``drain`` polls instead. Such a sample never
+        wakes a waiting ``drain`` (it is handled with the next queued sample, or at the next
+        call), and costs about half the CPU of a queued one (no Python callback on zenoh's
+        thread, no thread hand-off: ``python -m realm_swarm.bench_rx``). For the many messages
+        a reader needs by its next tick, not the ones that start it.
+        """
+        if key_expr in self._subscribers:
+            return
+        if bulk:
+            channel = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(BULK_CAPACITY))
+            self._bulk = (*self._bulk, channel)
+            self._subscribers[key_expr] = channel
+        else:
+            self._subscribers[key_expr] = self.session.declare_subscriber(key_expr, self._on_sample)
+
+    def unsubscribe(self, key_expr: str) -> None:
+        """Stop delivering ``key_expr`` (undeclared: Zenoh stops sending its samples here)."""
+        sub = self._subscribers.pop(key_expr, None)
+        if sub is not None:
+            self._bulk = tuple(b for b in self._bulk if b is not sub)
+            sub.undeclare()
+
+    @property
+    def subscriptions(self) -> frozenset[str]:
+        """Key expressions subscribed to now."""
+        return frozenset(self._subscribers)
 
     def subscribe_liveliness(self, key_expr: str) -> None:
         """Deliver liveliness tokens (current ones too) to ``inbox``; a lost token arrives as deleted."""
@@ -122,17 +172,20 @@ class Bus:
         """Declare a liveliness token that disappears when this process dies."""
         self._handles.append(self.session.liveliness().declare_token(key))
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def _inbound(self, sample: zenoh.Sample) -> Inbound:
         key = str(sample.key_expr)
         payload = sample.payload.to_bytes()
         with self._lock:
             self.recv_msgs[key] += 1
             self.recv_bytes[key] += len(payload)
-        self.inbox.put(Inbound(key, payload, sample.kind == zenoh.SampleKind.DELETE))
+        return Inbound(key, payload, sample.kind == zenoh.SampleKind.DELETE)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self.inbox.put(self._inbound(sample))
 
     def close(self) -> None:
         """Undeclare everything and close the session (always call in ``finally``)."""
-        for handle in self._handles:
+        for handle in [*self._subscribers.values(), *self._handles]:
             try:
                 handle.undeclare()
             except Exception as exc:  # closing must go on whatever one handle does

@@ -39,6 +39,9 @@ RESEND_S = 0.25
 CLOCK_EVERY_TICKS = 10
 """The clock (sim time, lockstep or not) goes out every this many ticks: every robot receives it,
 and at 16 robots one message per robot-tick is about 5% of a robot's messaging."""
+LINKS_REFRESH_TICKS = 10
+"""The radio table goes out when it changes, and at least every this many ticks (for robots that
+start late); every robot receives and decodes it."""
 
 
 @dataclass
@@ -88,6 +91,8 @@ class SimRunner:
         self.summary = Summary(cfg.robots.count, cfg.run.dt_s)
         self.reports = AgentReports(cfg.robots.count, cfg.run.dt_s)
         self._pending_record: tuple[Observation, int] | None = None
+        self._links_sent: tuple[int, tuple[object, ...]] | None = None
+        """(tick, table) of the radio table last published."""
         self.fleet: MavlinkFleet | None = None
         """Simulated MAVLink vehicles (``--mavlink``): a robot they drive ignores cmd_vel."""
         bus.subscribe(keys.robots_all(self.swarm, "cmd_vel"))
@@ -164,20 +169,29 @@ class SimRunner:
 
     # ---- output ------------------------------------------------------------------------
     def publish(self, obs: Observation, robots: list[int] | None = None) -> None:
-        """Links, then each robot's odometry and scan, then truth and (every ``CLOCK_EVERY_TICKS``) the clock.
+        """Links (when changed), each robot's odometry and scan (carrying the odometry), truth, the clock.
+
+        The radio table goes out when it changes or ``LINKS_REFRESH_TICKS`` after the last one, the
+        clock every ``CLOCK_EVERY_TICKS``; a resend sends both.
 
         ``robots`` limits the per-robot part (a lockstep resend to robots that did not answer).
         """
         s, lidar = self.swarm, self.sim.lidar
-        self.bus.put(keys.sim(s, "links"), Links(obs.tick, obs.t_s, self.cfg.radio.model, obs.links).to_bytes())
+        table = (obs.links, obs.forming)
+        sent = self._links_sent
+        if robots is not None or sent is None or sent[1] != table or obs.tick - sent[0] >= LINKS_REFRESH_TICKS:
+            links = Links(obs.tick, obs.t_s, self.cfg.radio.model, obs.links, obs.forming)
+            self.bus.put(keys.sim(s, "links"), links.to_bytes())
+            self._links_sent = (obs.tick, table)
         for i in range(obs.positions.shape[0]) if robots is None else robots:
             x, y = obs.positions[i]
             vx, vy = obs.velocities[i]
             odom = Odom(i, obs.tick, obs.t_s, float(x), float(y), float(obs.yaws[i]), float(vx), float(vy))
+            # For other consumers: robots read the copy in their scan.
             self.bus.put(keys.robot(s, i, "odom"), odom.to_bytes())
             scan = Scan(
                 i, obs.tick, obs.t_s, float(lidar.angles[0]), 2.0 * np.pi / lidar.beams, lidar.max_range_m,
-                obs.scans.ranges_m[i], obs.scans.robot_hit[i],
+                obs.scans.ranges_m[i], obs.scans.robot_hit[i], odom,
             )
             self.bus.put(keys.robot(s, i, "scan"), scan.to_bytes())
         truth = TruthMsg(

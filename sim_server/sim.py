@@ -15,6 +15,7 @@ import numpy as np
 from realm_swarm.arraytypes import FloatArray, Points
 from realm_swarm.config import Config
 from realm_swarm.messages import Link
+from realm_swarm.radio import RELINK_TICKS
 from sim_server.builtin_worlds import BuiltinWorld, builtin_world
 from sim_server.coverage import Coverage
 from sim_server.lidar import LidarSpec, Scans, scan_all
@@ -58,6 +59,8 @@ class Observation:
     truth: Truth
     links: tuple[Link, ...]
     coverage: float
+    forming: tuple[tuple[int, int], ...] = ()
+    """Pairs (a < b) in reach whose link is new this tick: it carries messages from the next tick."""
 
 
 @dataclass
@@ -108,6 +111,10 @@ class Simulator:
         self._link_params = {k: (o.loss, o.delay_s, o.jitter_s) for k, o in overrides.items()}
         r = cfg.radio
         self._default_link = (r.loss, r.delay_s, r.jitter_s)
+        self._link_last: dict[tuple[int, int], int] = {}
+        """Per pair: the last tick it was in reach."""
+        self._link_since: dict[tuple[int, int], int] = {}
+        """Per pair: the tick its current link formed."""
 
     @property
     def t_s(self) -> float:
@@ -119,20 +126,26 @@ class Simulator:
         scans = scan_all(self.world, self.positions, self.yaws, self.lidar, self.cfg.robots.radius_m, self.rng)
         truth = ground_truth(self.world, self.positions, self.cfg.radio.comm_range_m)
         cov = self.coverage.update(self.positions, self.yaws, scans.ranges_m, self.lidar.angles)
+        links, forming = self.links(truth)
         return Observation(
             self.tick, self.t_s, self.positions.copy(), self.yaws.copy(), self.velocities.copy(),
-            scans, truth, self.links(truth), cov,
+            scans, truth, links, cov, forming,
         )
 
-    def links(self, truth: Truth) -> tuple[Link, ...]:
-        """Radio links under the configured model, with per-link loss, delay and jitter.
+    def links(self, truth: Truth) -> tuple[tuple[Link, ...], tuple[tuple[int, int], ...]]:
+        """Radio links under the configured model (per-link loss, delay, jitter), and the pairs forming.
 
-        A ``faults.partition`` active now cuts every link between its groups.
+        A ``faults.partition`` active now cuts every link between its groups. A pair that comes
+        into reach after more than ``RELINK_TICKS`` ticks out of it (or for the first time) is
+        forming for one tick before it carries messages: link acquisition, which gives every
+        agent a tick to subscribe to the new peer (so its first message is never raced).
+        Idempotent within a tick.
         """
         n = self.positions.shape[0]
         model = self.cfg.radio.model
         faults = self.cfg.faults
         out = []
+        forming: list[tuple[int, int]] = []
         for i in range(n):
             for j in range(i + 1, n):
                 if model != "none" and truth.ranges_m[i, j] > self.cfg.radio.comm_range_m:
@@ -141,8 +154,15 @@ class Simulator:
                     continue
                 if faults.partition and faults.partitioned(i, j, self.t_s):
                     continue
-                out.append(Link(i, j, *self._link_params.get((i, j), self._default_link)))
-        return tuple(out)
+                last = self._link_last.get((i, j))
+                if last is None or (last < self.tick and self.tick - last - 1 > RELINK_TICKS):
+                    self._link_since[(i, j)] = self.tick
+                self._link_last[(i, j)] = self.tick
+                if self._link_since[(i, j)] == self.tick:
+                    forming.append((i, j))
+                else:
+                    out.append(Link(i, j, *self._link_params.get((i, j), self._default_link)))
+        return tuple(out), tuple(forming)
 
     def advance(self, velocities: Points, yaw_rates: FloatArray) -> None:
         """Apply commands (N, 2) [m/s; world] and yaw rates (N,) [rad/s] for one tick."""

@@ -77,6 +77,8 @@ def test_radio_filter_drops_states_from_robots_out_of_sight():
     starts = "robots.starts=[[2.0, 2.0], [3.0, 2.0], [17.0, 2.0], [18.0, 2.0]]"
     t = team(starts, 'radio.model="range+los"', "radio.comm_range_m=30.0")
     t.step()
+    assert set(t.nodes[0].peers) == set()  # links form on the first tick: they carry from the next
+    t.step()
     assert set(t.nodes[0].peers) == {1}
     assert set(t.nodes[2].peers) == {3}
     # With the filter off every robot hears every other (as on one machine without the sim's radio).

@@ -124,7 +124,8 @@ def test_partition_cuts_links_between_groups_only_in_its_window() -> None:
     sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
     pairs = []
     for _ in range(5):  # t = 0, 0.5, 1.0, 1.5, 2.0
-        pairs.append({(link.a, link.b) for link in sim.sense().links})
+        obs = sim.sense()
+        pairs.append({(link.a, link.b) for link in obs.links} | set(obs.forming))  # every link forms at t = 0
         sim.advance(np.zeros((4, 2)), np.zeros(4))
     everyone = {(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)}
     assert pairs[0] == pairs[1] == pairs[4] == everyone
@@ -136,7 +137,10 @@ def test_sim_links_carry_default_and_per_link_jitter() -> None:
     cfg = load_config(None, ["robots.count=3", "robots.starts=[[2.0, 2.0], [3.0, 2.0], [2.0, 3.0]]",
                              "radio.delay_s=0.05", "radio.jitter_s=0.02",
                              "radio.link=[{a = 0, b = 2, loss = 0.5, delay_s = 0.1, jitter_s = 0.04}]"])
-    links = {(k.a, k.b): k for k in Simulator(cfg, load_world(cfg), np.random.default_rng(0)).sense().links}
+    sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
+    sim.sense()  # links form on the first tick
+    sim.advance(np.zeros((3, 2)), np.zeros(3))
+    links = {(k.a, k.b): k for k in sim.sense().links}
     assert links[(0, 1)] == Link(0, 1, 0.0, 0.05, 0.02)
     assert links[(0, 2)] == Link(0, 2, 0.5, 0.1, 0.04)
 

@@ -46,7 +46,10 @@ class FakeBus:
         self.session = _Session()
         self.sent: list[tuple[str, bytes]] = []
 
-    def subscribe(self, key: str) -> None:
+    def subscribe(self, key: str, bulk: bool = False) -> None:
+        pass
+
+    def unsubscribe(self, key: str) -> None:
         pass
 
     def subscribe_liveliness(self, key: str) -> None:

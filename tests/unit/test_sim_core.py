@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from realm_swarm.config import load_config
+from realm_swarm.radio import RELINK_TICKS
 from sim_server.builtin_worlds import builtin_world
 from sim_server.coverage import Coverage
 from sim_server.lidar import LidarSpec, scan_all
@@ -166,14 +167,44 @@ def test_simulator_radio_models():
     for model, expect in (("none", 3), ("range", 3), ("range+los", 1)):
         cfg = load_config(None, [*base, f'radio.model="{model}"'])
         sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
-        links = sim.sense().links
-        assert len(links) == expect, model
+        first = sim.sense()
+        assert first.links == () and len(first.forming) == expect, model  # new links form for a tick
+        sim.advance(np.zeros((3, 2)), np.zeros(3))
+        second = sim.sense()
+        assert len(second.links) == expect and second.forming == (), model
     bad = load_config(None, [*base, "radio.link=[{a = 1, b = 5, loss = 0.5}]"])
     with pytest.raises(ValueError, match=r"radio.link\[0\]: a=1, b=5"):
         Simulator(bad, load_world(bad), np.random.default_rng(0))
     cfg = load_config(None, [*base, 'radio.model="range"', "radio.loss=0.25"])
     sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
+    sim.sense()
+    sim.advance(np.zeros((3, 2)), np.zeros(3))
     assert {link.loss for link in sim.sense().links} == {0.25}
+
+
+def test_a_link_forms_for_one_tick_when_new_or_back_after_relink_ticks():
+    # Robot 1 drives out of range and back: a short gap keeps the link, a long one forms it anew.
+    cfg = load_config(None, ["robots.count=2", "robots.starts=[[2.0, 2.0], [4.0, 2.0]]", 'radio.model="range"',
+                             "radio.comm_range_m=3.0", "robots.u_max_mps=20.0"])
+    sim = Simulator(cfg, load_world(cfg), np.random.default_rng(0))
+    out, back = np.array([[0.0, 0.0], [15.0, 0.0]]), np.array([[0.0, 0.0], [-15.0, 0.0]])
+    still = np.zeros((2, 2))
+
+    def tick(v: np.ndarray) -> tuple[int, int]:
+        obs = sim.sense()
+        assert sim.sense().forming == obs.forming  # idempotent within a tick
+        sim.advance(v, np.zeros(2))
+        return len(obs.links), len(obs.forming)
+
+    assert tick(still) == (0, 1) and tick(out) == (1, 0)
+    for _ in range(RELINK_TICKS - 1):
+        assert tick(still) == (0, 0)
+    assert tick(back) == (0, 0)  # out of reach for RELINK_TICKS ticks: the link is remembered
+    assert tick(still) == (1, 0) and tick(out) == (1, 0)
+    for _ in range(RELINK_TICKS):
+        tick(still)
+    assert tick(back) == (0, 0) and tick(still) == (0, 1)  # out for RELINK_TICKS + 1 ticks: formed anew
+    assert tick(still) == (1, 0)
 
 
 def test_physics_discs_cannot_swap_through_each_other_in_one_big_step():
