@@ -165,13 +165,14 @@ def test_realm_launch_runs_a_scenario_and_a_sigkilled_robot_is_dropped_by_the_ot
 
 
 def test_hull_received_is_what_the_robot_built_and_garbage_on_every_key_is_counted(tmp_path):
+    import dataclasses
     import math
 
     import msgpack
 
     from realm_swarm import keys
     from realm_swarm.config import ZenohConfig
-    from realm_swarm.messages import Scan
+    from realm_swarm.messages import Odom, Scan
     from realm_swarm.robot_messages import State, Telemetry
     from realm_swarm.transport import Bus, zenoh_config
     from realm_swarm.visibility import VisibleRegion
@@ -227,7 +228,9 @@ def test_hull_received_is_what_the_robot_built_and_garbage_on_every_key_is_count
                                      "table": []})
             garbage = [
                 (keys.robot(swarm, 0, "scan"), b"\xc1junk"),
-                (keys.robot(swarm, 0, "odom"), msgpack.packb({"v": 1, "kind": "odom"})),
+                # Robot 0 reads its odometry from its scan (it does not listen to robot/0/odom).
+                (keys.robot(swarm, 0, "scan"), dataclasses.replace(
+                    scan, robot_id=0, odom=Odom(0, scan.tick, scan.t_s, math.nan, 0.0, 0.0)).to_bytes()),
                 (keys.robot(swarm, 0, "goal"), b'{"x": "north"}'),
                 (keys.robot(swarm, 1, "state"), msgpack.packb({"v": 1, "kind": "state", "robot_id": 1})),
                 (keys.robot(swarm, 1, "est"), nan_est),
