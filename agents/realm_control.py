@@ -23,6 +23,7 @@ from realm_swarm.follow import (
     edge_breaks,
     follow_target,
     guard_step,
+    move_clearance,
     repulsion,
     segment_clearance,
     slide_along_walls,
@@ -439,7 +440,10 @@ class RealmControl:
         ok = dist > 1e-6
         if ok.any():
             visible[ok] = np.atleast_1d(self.node.region.is_visible(body[ok]))
-        clearance = self.node.cfg.robots.radius_m + self.guard.wall_gap_m
+        # The parent has driven its trail: a point is in reach if the way keeps the robot's
+        # disc clear (the guard's wall gap, 8 cm more, ruled out whole corridors of the
+        # Willow map, where robots stood still for good).
+        clearance = move_clearance(self.node.obstacles, self.node.position, self.node.cfg.robots.radius_m + 0.03)
         pick = follow_target(trail, st.trail_seq, self.trail_ptr, parent, self.node.position, visible,
                              self.node.obstacles, self.node.cfg.agent.standoff_m, clearance)
         if pick is None:

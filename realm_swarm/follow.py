@@ -126,6 +126,20 @@ def any_in_triangle(obstacles: FloatArray, a: FloatArray, b: FloatArray, c: Floa
     return bool(np.any(np.all(cross > 0, axis=0) | np.all(cross < 0, axis=0)))
 
 
+def move_clearance(obstacles: FloatArray, p: FloatArray, wanted_m: float, hair_m: float = 0.02) -> float:
+    """The clearance [m] a straight move from ``p`` must keep: ``wanted_m``, or less if ``p`` has less.
+
+    A segment from ``p`` is never clearer than ``p`` itself: a robot standing a little nearer a
+    wall than ``wanted_m`` (off-centre in a narrow corridor) found no trail point reachable at
+    all and stood still for good (measured, Willow map). It may still move where it keeps the
+    clearance it has now, less a hair.
+    """
+    if obstacles.shape[0] == 0:
+        return wanted_m
+    here = float(np.sqrt(np.min(np.sum((obstacles - p) ** 2, axis=1))))
+    return min(wanted_m, here - hair_m)
+
+
 def segment_reachable(obstacles: FloatArray, p: FloatArray, target: FloatArray, clearance_m: float) -> bool:
     """Whether a disc can drive straight from p to ``target``: no obstacle point within ``clearance_m``."""
     if obstacles.shape[0] == 0:

@@ -19,7 +19,7 @@ from numba import njit
 from scipy import ndimage
 
 from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray
-from realm_swarm.follow import segment_clearance
+from realm_swarm.follow import move_clearance, segment_clearance
 from realm_swarm.mapping import GridSpec
 
 _SQRT2 = math.sqrt(2.0)
@@ -227,9 +227,10 @@ def waypoint(planner: GridPlanner, position: FloatArray, plan: Plan, lookahead_m
     along = np.concatenate(([0.0], np.cumsum(seg)))
     last = int(np.searchsorted(along, lookahead_m, side="right")) - 1
     # From the path's first cell: the robot itself may stand in the blocked band by a wall.
+    here = np.asarray(position, dtype=float)
+    clear = 0.0 if scan is None else move_clearance(scan, here, clearance_m)
     for k in range(max(last, 0), 0, -1):
-        if planner.segment_free(pts[0], pts[k]) and (
-                scan is None or segment_clearance(scan, np.asarray(position, dtype=float), pts[k]) >= clearance_m):
+        if planner.segment_free(pts[0], pts[k]) and (scan is None or segment_clearance(scan, here, pts[k]) >= clear):
             pick: FloatArray = pts[k]
             return pick
     nxt: FloatArray = pts[min(1, pts.shape[0] - 1)]

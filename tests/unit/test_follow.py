@@ -13,6 +13,7 @@ from realm_swarm.follow import (
     choose_route,
     follow_target,
     guard_step,
+    move_clearance,
     segment_clearance,
 )
 
@@ -148,3 +149,16 @@ def test_segment_clearance_matches_dense_sampling_of_the_segment():
         assert segment_clearance(pts, a, b) == pytest.approx(brute, abs=1e-3)
     assert segment_clearance(np.zeros((0, 2)), a, b) == np.inf
     assert segment_clearance(np.array([[1.0, 1.0]]), np.zeros(2), np.zeros(2)) == pytest.approx(np.sqrt(2))
+
+
+def test_a_move_keeps_the_wanted_clearance_or_what_the_robot_has_now():
+    walls = wall(-5.0, 0.5, 5.0, 0.5)  # a wall 0.5 m north of the robot
+    me = np.zeros(2)
+    assert move_clearance(walls, me, 0.38) == 0.38
+    near = np.array([0.0, 0.15])  # 0.35 m from the wall: a corridor's off-centre robot
+    got = move_clearance(walls, near, 0.38)
+    assert got < 0.35 and got == pytest.approx(0.33)
+    # ... so a point along the corridor is in reach for it, and none further into the wall.
+    assert segment_clearance(walls, near, np.array([3.0, 0.15])) >= got
+    assert segment_clearance(walls, near, np.array([3.0, 0.3])) < got
+    assert move_clearance(np.zeros((0, 2)), me, 0.38) == 0.38

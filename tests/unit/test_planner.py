@@ -75,6 +75,23 @@ def test_waypoint_is_the_farthest_straight_reachable_path_point():
     assert np.linalg.norm(wp - start) > 3.0
 
 
+def test_a_waypoint_through_a_wall_only_the_scan_has_seen_is_not_taken():
+    # Nothing known on the map: the plan runs straight east. The robot's own scan sees a thin
+    # wall across the way 1 m ahead (not yet on the map): the waypoint stops short of it.
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, np.zeros_like(occ))
+    start = np.array([2.0, 2.0])
+    g.grow(start)
+    plan = g.path_to(np.array([10.0, 2.0]), 0.3)
+    assert plan is not None
+    blind = waypoint(g, start, plan, lookahead_m=5.0)
+    assert blind[0] > 6.0
+    scan = np.column_stack((np.full(41, 3.0), np.linspace(1.0, 3.0, 41)))  # x = 3 m, y in [1, 3]
+    wp = waypoint(g, start, plan, lookahead_m=5.0, scan=scan, clearance_m=0.3)
+    assert wp[0] <= 3.0 - 0.3 + 1e-9
+
+
 def test_frontiers_cluster_the_known_free_edge_and_picks_are_distinct():
     known = np.zeros((SPEC.rows, SPEC.cols), bool)
     known[:, :20] = True  # the west 4 m are seen and free
