@@ -87,7 +87,7 @@ class AgentRunner:
                     keys.robots_all(s, "state"), keys.robots_all(s, "est"), keys.robots_all(s, "map")):
             bus.subscribe(key)
         bus.subscribe_liveliness(keys.alive_all(s))
-        self._queryable = bus.session.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
+        bus.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
         bus.declare_token(keys.alive(s, self.me))
 
     def _on_query(self, query: zenoh.Query) -> None:

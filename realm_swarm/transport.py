@@ -2,6 +2,13 @@
 
 Zenoh runs callbacks on its own threads; ours only copy the payload into a queue, so the
 node's thread does all the work (never block or call zenoh inside a callback).
+
+A process that did not run for a while (SIGSTOP, a VM pause, starvation) reopens its session
+when it runs again (``StallWatch``): its peers have dropped it after the link lease, but its
+own session may still hold the old links. Zenoh then adds a peer's redial to the stale
+transport instead of opening a new one, so it never declares its token and subscribers to
+the peer again, which has forgotten them: the peer stays linked to a robot it cannot see or
+reach (seen in the freeze test as a token missing for 20-60+ s after SIGCONT, 1 run in 4).
 """
 
 from __future__ import annotations
@@ -25,6 +32,42 @@ log = logging.getLogger("realm.transport")
 
 HANDSHAKE_TIMEOUT_MS = 2000
 """Zenoh link open/accept timeout [ms] (``zenoh_config``)."""
+
+STALL_OF_LEASE = 0.5
+"""A stall of this share of the link lease reopens the session: a peer drops us 0.75 to 1 lease
+after our last message (keep-alives go every lease / 4), so a shorter stall cannot have been noticed."""
+WATCH_PERIOD_S = 0.1
+"""How often [s, wall] the stall watch samples the clocks."""
+
+
+@dataclass
+class StallWatch:
+    """Notices gaps in which this process did not run, from samples of its clocks. Pure: no thread, no clock.
+
+    Between two samples the process did not run for about the wall time minus the CPU time it
+    used (all threads): a gap counts when that is at least ``threshold_s``. A thread holding the
+    GIL delays the samples too, but uses the CPU time it delays them by.
+    """
+
+    threshold_s: float
+    busy: tuple[float, float] | None = None
+    """The last sample's (wall time, CPU time) [s] since the one before, when that was at least
+    ``threshold_s`` of wall time but the process was running (busy, not stopped)."""
+    _last: tuple[float, float] | None = None
+
+    def observe(self, wall_s: float, cpu_s: float) -> float | None:
+        """Take one sample (monotonic wall time, process CPU time) [s]; the gap [s] if the process was stopped."""
+        last, self._last = self._last, (wall_s, cpu_s)
+        self.busy = None
+        if last is None:
+            return None
+        gap, cpu = wall_s - last[0], cpu_s - last[1]
+        if gap < self.threshold_s:
+            return None
+        if gap - cpu >= self.threshold_s:
+            return gap
+        self.busy = (gap, cpu)
+        return None
 
 
 @dataclass(frozen=True)
@@ -66,10 +109,23 @@ def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: lis
     return conf
 
 
-class Bus:
-    """One Zenoh session: publishers cached per key, every message and byte counted per key."""
+def lease_s(conf: zenoh.Config) -> float:
+    """The link lease [s] of ``conf`` (Zenoh's default when it sets none)."""
+    try:
+        return float(json.loads(conf.get_json("transport/link/tx/lease"))) / 1000.0
+    except (ValueError, TypeError):
+        return 10.0
 
-    def __init__(self, conf: zenoh.Config) -> None:
+
+class Bus:
+    """One Zenoh session: publishers cached per key, every message and byte counted per key.
+
+    Every declaration (subscriber, liveliness subscriber and token, queryable) is remembered
+    so that the session can be reopened after this process was stopped (``StallWatch``).
+    """
+
+    def __init__(self, conf: zenoh.Config, watch_stalls: bool = True) -> None:
+        self._conf = conf
         self.session = zenoh.open(conf)
         # queue.Queue, not SimpleQueue: a main thread blocked in SimpleQueue.get(timeout) was
         # seen to stay blocked for seconds after SIGINT; Queue waits on a Condition instead.
@@ -81,13 +137,64 @@ class Bus:
         self.sent_bytes: Counter[str] = Counter()
         self.recv_msgs: Counter[str] = Counter()
         self.recv_bytes: Counter[str] = Counter()
+        self._declarations: list[Callable[[zenoh.Session], Any]] = []
+        self._tokens_heard: set[str] = set()
+        """Liveliness tokens delivered alive and not gone since (``_on_token``)."""
+        self.reopens = 0
+        """Sessions reopened after a stall."""
+        self._stalled = threading.Event()
+        self._stall_gap_s = 0.0
+        self._closing = threading.Event()
+        if watch_stalls:
+            watch = StallWatch(STALL_OF_LEASE * lease_s(conf))
+            watch.observe(time.monotonic(), time.process_time())  # covered from now (a stop can come at once)
+            threading.Thread(target=self._watch, args=(watch,), name="stall-watch", daemon=True).start()
+
+    def _watch(self, watch: StallWatch) -> None:
+        while not self._closing.wait(WATCH_PERIOD_S):
+            gap = watch.observe(time.monotonic(), time.process_time())
+            if gap is not None:
+                self._stall_gap_s = gap
+                self._stalled.set()
+            elif watch.busy is not None:
+                log.info("stall watch: %.2f s between samples, %.2f s of CPU in it (busy, not stopped)", *watch.busy)
+
+    def _declare(self, declaration: Callable[[zenoh.Session], Any]) -> None:
+        self._declarations.append(declaration)
+        self._handles.append(declaration(self.session))
+
+    def reopen(self) -> None:
+        """Close the session and open a new one with the same declarations (new Zenoh id).
+
+        Every peer then meets a new session on fresh links, whatever it had noticed of the
+        old one. The liveliness tokens this bus delivered are delivered as gone first; the
+        new liveliness subscribers deliver the current ones again.
+        """
+        self._close_session(timeout_s=3.0)
+        with self._lock:
+            gone, self._tokens_heard = self._tokens_heard, set()
+        for key in sorted(gone):
+            self.inbox.put(Inbound(key, b"", True))
+        self._publishers = {}
+        self._handles = []
+        self.session = zenoh.open(self._conf)
+        for declaration in self._declarations:
+            self._handles.append(declaration(self.session))
+        self.reopens += 1
 
     def drain(self, handle: Callable[[Inbound], None], timeout_s: float, budget_s: float = 0.05) -> None:
         """Pass queued samples to ``handle``, waiting up to ``timeout_s`` for the first one.
 
         Returns when the queue is empty or after ``budget_s`` of handling, so a flood of
-        messages can never keep the caller from checking its stop flag.
+        messages can never keep the caller from checking its stop flag. After a stall of the
+        process the session is reopened first (on the caller's thread, never in a callback).
         """
+        if self._stalled.is_set():
+            self._stalled.clear()
+            log.warning("this process did not run for %.1f s: reopening its Zenoh session (peers may have "
+                        "dropped it while it kept its old links)", self._stall_gap_s)
+            self.reopen()
+            log.info("Zenoh session reopened as %s", self.session.zid())
         try:
             handle(self.inbox.get(timeout=max(timeout_s, 0.0)))
         except queue.Empty:
@@ -111,16 +218,25 @@ class Bus:
 
     def subscribe(self, key_expr: str) -> None:
         """Deliver samples matching ``key_expr`` to ``inbox``."""
-        self._handles.append(self.session.declare_subscriber(key_expr, self._on_sample))
+        self._declare(lambda s: s.declare_subscriber(key_expr, self._on_sample))
 
     def subscribe_liveliness(self, key_expr: str) -> None:
         """Deliver liveliness tokens (current ones too) to ``inbox``; a lost token arrives as deleted."""
-        sub = self.session.liveliness().declare_subscriber(key_expr, self._on_sample, history=True)
-        self._handles.append(sub)
+        self._declare(lambda s: s.liveliness().declare_subscriber(key_expr, self._on_token, history=True))
 
     def declare_token(self, key: str) -> None:
         """Declare a liveliness token that disappears when this process dies."""
-        self._handles.append(self.session.liveliness().declare_token(key))
+        self._declare(lambda s: s.liveliness().declare_token(key))
+
+    def declare_queryable(self, key: str, callback: Callable[[zenoh.Query], None]) -> None:
+        """Answer queries on ``key`` with ``callback`` (a Zenoh thread: hand the work to the node)."""
+        self._declare(lambda s: s.declare_queryable(key, callback))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._lock:
+            (self._tokens_heard.discard if sample.kind == zenoh.SampleKind.DELETE else self._tokens_heard.add)(key)
+        self._on_sample(sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -132,6 +248,18 @@ class Bus:
 
     def close(self) -> None:
         """Undeclare everything and close the session (always call in ``finally``)."""
+        self._closing.set()
+        self._close_session()
+
+    def _close_session(self, timeout_s: float | None = None) -> None:
+        """Undeclare and close the current session; with ``timeout_s``, give up waiting after that long."""
+        if timeout_s is not None:
+            worker = threading.Thread(target=self._close_session, name="zenoh-close", daemon=True)
+            worker.start()
+            worker.join(timeout_s)
+            if worker.is_alive():
+                log.error("closing the stalled Zenoh session hung for %.0f s; opening a new one anyway", timeout_s)
+            return
         for handle in self._handles:
             try:
                 handle.undeclare()

@@ -1,15 +1,18 @@
 """Freeze detection: a SIGSTOPped robot's liveliness token goes within 1.5 s (1 s link lease) and returns on SIGCONT.
 
 The lease is ``zenoh.lease_ms`` (1000 ms; Zenoh's default is 10 s) with Zenoh's default of 4
-keep-alives per lease, so a silent link is closed 1 to 1.25 s after its last message.
+keep-alives per lease, so a silent link is closed 1 to 1.25 s after its last message. The
+resumed robot reopens its Zenoh session (``transport.StallWatch``): with its old links kept,
+a peer's redial joined the stale transport and its token stayed unseen for 20-60+ s.
 """
 
 from __future__ import annotations
 
-import os
+import re
 import signal
 import time
 import uuid
+from pathlib import Path
 
 import pytest
 
@@ -19,9 +22,9 @@ from tests.integration.procs import free_port, loopback_args, running, spawn, wa
 from tests.integration.secure_net import client, make_credentials, pump, secure_sets, tls_args
 
 DETECT_S = 1.5
-REJOIN_S = 60.0
-"""Deadline [s] for the resumed robot's token to come back."""
 """Deadline [s, wall] for the others to see a frozen robot's token go."""
+REJOIN_S = 10.0
+"""Deadline [s, wall] for the resumed robot's token to come back."""
 
 
 class Tokens:
@@ -37,6 +40,17 @@ class Tokens:
         rid = keys.parse_alive(item.key)
         (self.alive.discard if item.deleted else self.alive.add)(rid)
         self.changed[rid] = time.monotonic()
+
+
+def _reopened_as(log: Path, k: int) -> str | None:
+    """The Zenoh id of the session the process logging to ``log`` reopened the ``k``-th time (None: not yet)."""
+    ids = re.findall(r"Zenoh session reopened as (\w+)", log.read_text())
+    return ids[k - 1] if len(ids) >= k else None
+
+
+def _peers(bus: Bus) -> set[str]:
+    """Zenoh ids of the peers ``bus`` has a session with."""
+    return {str(z) for z in bus.session.info.peers_zid()}
 
 
 @pytest.mark.parametrize("secured", [False, True], ids=["tcp", "secure"])
@@ -62,7 +76,7 @@ def test_a_frozen_robot_is_noticed_within_the_lease_and_rejoins_when_resumed(tmp
             tokens = Tokens(bus, swarm)
             assert pump(bus, tokens.file, lambda: tokens.alive == {0, 1}, 60), f"tokens seen: {tokens.alive}"
             latencies, rejoins = [], []
-            for _ in range(2):
+            for k in (1, 2):
                 frozen_at = time.monotonic()
                 agents[1].send_signal(signal.SIGSTOP)
                 try:
@@ -72,17 +86,21 @@ def test_a_frozen_robot_is_noticed_within_the_lease_and_rejoins_when_resumed(tmp
                 finally:
                     resumed_at = time.monotonic()
                     agents[1].send_signal(signal.SIGCONT)
-                # Rejoining usually takes 0.01-0.1 s, but in about 1 run in 4 on a loaded 2-core
-                # machine the token came back only after 20 s or not within 60 s (open defect, cause
-                # not found: issue 9). Recorded as an expected failure unless REALM_LONG_TESTS=1.
-                rejoined = pump(bus, tokens.file, lambda: 1 in tokens.alive, REJOIN_S)
-                if not rejoined and os.environ.get("REALM_LONG_TESTS") != "1":
-                    pytest.xfail(f"known defect: robot 1's token not back {REJOIN_S:.0f} s after SIGCONT")
-                assert rejoined, "robot 1 did not rejoin after SIGCONT"
+                # Back means as the new session it reopens on resuming (its old links may be stale):
+                # linked to this observer, with its token seen.
+                log = tmp_path / "agent1.log"
+
+                def back(log: Path = log, k: int = k) -> bool:
+                    return 1 in tokens.alive and _reopened_as(log, k) in _peers(bus)
+
+                rejoined = pump(bus, tokens.file, back, REJOIN_S)
+                assert rejoined, (f"robot 1 not back {REJOIN_S:.0f} s after SIGCONT: token {1 in tokens.alive}, "
+                                  f"new session {_reopened_as(log, k)}, linked to {_peers(bus)}")
                 rejoins.append(tokens.changed[1] - resumed_at)
             print(f"freeze detected after {[round(x, 3) for x in latencies]} s; token back after "
                   f"{[round(x, 3) for x in rejoins]} s")
-            assert max(latencies) < DETECT_S, latencies
+            # Gone by the lease (1 s, a keep-alive every 0.25 s), not before, and within DETECT_S.
+            assert all(0.7 < x < DETECT_S for x in latencies), latencies
             assert tokens.alive == {0, 1}
         finally:
             bus.close()
