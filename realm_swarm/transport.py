@@ -33,9 +33,10 @@ log = logging.getLogger("realm.transport")
 HANDSHAKE_TIMEOUT_MS = 2000
 """Zenoh link open/accept timeout [ms] (``zenoh_config``)."""
 
-STALL_OF_LEASE = 0.5
-"""A stall of this share of the link lease reopens the session: a peer drops us 0.75 to 1 lease
-after our last message (keep-alives go every lease / 4), so a shorter stall cannot have been noticed."""
+STALL_OF_LEASE = 0.75
+"""A stall of this share of the link lease reopens the session: a peer drops us 0.75 to 1 lease after
+our last message (keep-alives go every lease / 4), so a shorter stall cannot have been noticed (at
+half a lease, every process of a run on this loaded machine reopened now and then, the sim too)."""
 WATCH_PERIOD_S = 0.1
 """How often [s, wall] the stall watch samples the clocks."""
 
