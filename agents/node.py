@@ -32,7 +32,7 @@ from realm_swarm.config import Config
 from realm_swarm.connectivity import combine_command, connectivity_velocity, lambda2_gradient
 from realm_swarm.edges import EdgeRow, Neighbour, edge_row
 from realm_swarm.estimator import EstimatorVars, FiedlerEstimator
-from realm_swarm.follow import segment_clearance
+from realm_swarm.follow import body_scale, segment_clearance
 from realm_swarm.frames import rot2
 from realm_swarm.frontier import Pick
 from realm_swarm.mapping import GridSpec, OccupancyMap
@@ -101,6 +101,11 @@ class AgentNode:
         # realm controller
         self.obstacles = np.zeros((0, 2))
         """Own scan returns [m; world] (robot hits and no-return beams left out)."""
+        self.bodies = np.zeros((0, 2))
+        """Own scan returns on other robots [m; world]: no obstacle to line of sight (the paper's
+        model), but a teammate is there, heard from or not, and is never driven into."""
+        self.body_holds = 0
+        """Ticks this robot's step was cut because it would have run into a robot its own scan sees."""
         self.started = False
         """The estimate has been trusted once (the cold start is over)."""
         self.realm = RealmControl(self)
@@ -149,6 +154,10 @@ class AgentNode:
             world_angle = scan.angles_rad[real] + self.yaw
             r = scan.ranges_m[real]
             self.obstacles = self.position + np.column_stack((r * np.cos(world_angle), r * np.sin(world_angle)))
+            hit = scan.robot_hit & (scan.ranges_m < scan.max_range_m)
+            body_angle = scan.angles_rad[hit] + self.yaw
+            rb = scan.ranges_m[hit]
+            self.bodies = self.position + np.column_stack((rb * np.cos(body_angle), rb * np.sin(body_angle)))
             self.realm.trail.record(self.position)
             if self.map is not None:
                 self.map.integrate(self.position, self.yaw, scan.ranges_m, scan.angles_rad, scan.max_range_m, keep)
@@ -443,7 +452,7 @@ class AgentNode:
         else:
             k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
             u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
-        u = self._blind_hold(u)
+        u = self._body_hold(self._blind_hold(u))
         self.last_uc, self.last_un = u_c, u_n
         self.step_ms = (time.perf_counter() - start) * 1e3
         cmd = CmdVel(self.robot_id, max(self.tick, 0), float(u[0]), float(u[1]))
@@ -457,6 +466,7 @@ class AgentNode:
             self.goals_total + self.frontiers_reached + (self.frontier is not None), self._goals_left(),
             self.realm.guard_refusals, self.explore_state(), self.goals_unreachable,
             replayed=self.replayed, peer_age_s=self.peer_ages(), blind_holds=self.blind_holds,
+            body_holds=self.body_holds,
         )
         return cmd, tel
 
@@ -468,8 +478,12 @@ class AgentNode:
         heard = {j for j, p in self.peers.items() if self.tick - p.state.tick <= 1}
         last = {j: (p.state.x_m, p.state.y_m, p.state.t_s) for j, p in self.peers.items()}
         silent = silent_peers(self.t_s, heard, self.alive, self.robot_id, last)
+        # The step is taken a tick after this one, two in real time under load, while a frozen robot
+        # still runs on its last command (the sim takes it for up to stale_s): measured, one collision
+        # with a neighbour whose 2-tick-old step met the frozen robot's last 0.1 m.
         j = blocking_peer(self.position, u * self.cfg.run.dt_s, silent, self.cfg.robots.radius_m,
-                          self.cfg.robots.u_max_mps, 2.0 * self.cfg.agent.stale_s)
+                          self.cfg.robots.u_max_mps, 2.0 * self.cfg.agent.stale_s,
+                          latency_s=2.0 * self.cfg.run.dt_s)
         if j is None:
             return u
         self.blind_holds += 1
@@ -477,6 +491,25 @@ class AgentNode:
             log.info("robot %d: holding: robot %d went silent %.1fs ago and could be in the way (hold #%d)",
                      self.robot_id, j, self.t_s - self.peers[j].state.t_s, self.blind_holds)
         return np.zeros(2)
+
+    def _body_hold(self, u: FloatArray) -> FloatArray:
+        """Cut ``u`` so that its step does not close in on a robot this robot's own scan sees.
+
+        The state of a frozen, silent or gone teammate is no longer used (age limit, liveliness),
+        but its body is still in the scan: stepping into it was a collision (measured: one in the
+        SIGSTOP fault test, a neighbour driving at the frozen robot once its state had aged out).
+        """
+        if self.position is None or not np.any(u):
+            return u
+        reach = self.cfg.robots.radius_m + self.realm.guard.robot_gap_m
+        scale = body_scale(self.position, u * self.cfg.run.dt_s, self.bodies, reach)
+        if scale < 1.0:
+            self.body_holds += 1
+            if self.body_holds <= 10 or self.body_holds % 100 == 0:
+                log.info("robot %d: step cut to %.3g: a robot its scan sees is in the way (cut #%d)",
+                         self.robot_id, scale, self.body_holds)
+        out: FloatArray = u * scale
+        return out
 
     def peer_ages(self) -> dict[int, float]:
         """Age [s, sim time] of each neighbour state this tick's command could use (the fresh ones)."""

@@ -27,6 +27,7 @@ from realm_swarm.follow import (
     segment_clearance,
     slide_along_walls,
     slide_past,
+    unheard_body,
 )
 from realm_swarm.frames import rot2
 from realm_swarm.planner import waypoint
@@ -43,6 +44,9 @@ TREE_CLEARANCE_M = 0.1
 
 CLOSE_UP_M = 0.3
 """A pulled follower closes up on its parent to this gap between the two robots' discs [m]."""
+BODY_MATCH_M = 0.3
+"""A scan return on a robot within this of a heard neighbour's disc [m] is that neighbour (its state
+is at most a tick or two old: U_max x 0.2 s)."""
 
 
 PARENT_SLACK_M = 1.0
@@ -74,6 +78,8 @@ class RealmControl:
         self.lost_ticks = 0
         """Ticks in a row without a route to the leader."""
         self._slide_sides: dict[int, float] = {}
+        self._body_side: dict[int, float] = {}
+        """Side (``slide_past``) this robot goes round an unheard robot its scan sees."""
         self._tree_tick: dict[int, int] = {}
         """Neighbour -> last tick its edge to this robot was a tree edge (``_tree_ids``)."""
 
@@ -110,6 +116,14 @@ class RealmControl:
         self._slide_sides = {j: v for j, v in self._slide_sides.items() if j in near and np.linalg.norm(
             near[j] - p) < 2 * self.node.cfg.robots.radius_m + 1.0}
         u_n = u_n + repulsion(p, others, reach_m=2 * self.node.cfg.robots.radius_m + 0.5, gain=0.5)
+        # A robot the scan sees where no neighbour is heard (frozen, or its state too old to use):
+        # go round it as round a neighbour (the node's last cut keeps the gap if this does not).
+        body = unheard_body(p, self.node.bodies, others, self.node.cfg.robots.radius_m, BODY_MATCH_M)
+        if body is None:
+            self._body_side = {}
+        else:
+            u_n = slide_past(p, u_n, {-1: body}, self.node.obstacles, 2 * self.node.cfg.robots.radius_m + 0.6,
+                             self._body_side)
         u_n = slide_along_walls(p, u_n, self.node.obstacles, self.node.cfg.robots.radius_m + 0.25)
         # u_c only nudges: near walls 1 / (lambda2 - lambda2_min)^2 can be large and would
         # override the navigation (robots dithered in place in a 2.5 m maze corridor).

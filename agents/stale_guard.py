@@ -29,16 +29,17 @@ class SilentPeer:
 
 
 def blocking_peer(p: FloatArray, step: FloatArray, silent: list[SilentPeer], radius_m: float, u_max_mps: float,
-                  horizon_s: float, margin_m: float = 0.1) -> int | None:
+                  horizon_s: float, margin_m: float = 0.1, latency_s: float = 0.0) -> int | None:
     """The first silent teammate whose reachable disc this step (``p`` -> ``p + step`` [m]) could meet.
 
-    Reach = U_max x age + both radii + ``margin_m``; peers older than ``horizon_s`` are skipped.
-    None: the step is clear of every silent teammate.
+    Reach = U_max x (age + ``latency_s``) + both radii + ``margin_m``: the step is taken up to
+    ``latency_s`` after this tick [s], while the teammate may still move. Peers older than
+    ``horizon_s`` are skipped. None: the step is clear of every silent teammate.
     """
     for peer in silent:
         if peer.age_s > horizon_s:
             continue
-        reach = u_max_mps * peer.age_s + 2.0 * radius_m + margin_m
+        reach = u_max_mps * (peer.age_s + latency_s) + 2.0 * radius_m + margin_m
         if segment_clearance(peer.position[None, :], p, p + step) < reach:
             return peer.robot_id
     return None

@@ -46,6 +46,20 @@ def estimates_agree(record: Record, team: Iterable[int], rel_tol: float) -> bool
     return all(trusted.get(i) and abs(est[i] - lam) <= rel_tol * lam for i in members)
 
 
+def first_agreement_s(records: Sequence[Record], after_s: float, team: Iterable[int], rel_tol: float) -> float | None:
+    """Sim time [s] from ``after_s`` to the first tick on which the estimates of ``team`` agree (``estimates_agree``).
+
+    None if they never do. Unlike ``reconvergence_s`` a later lapse does not count: in motion the
+    estimate can leave the band for a few ticks without any fault (when lambda2 and lambda3 of a
+    changing graph cross, the iterate needs several periods to turn to the new v2).
+    """
+    members = list(team)
+    for rec in records:
+        if rec["t"] >= after_s and estimates_agree(rec, members, rel_tol):
+            return float(rec["t"] - after_s)
+    return None
+
+
 def reconvergence_s(records: Sequence[Record], after_s: float, team: Iterable[int], rel_tol: float) -> float | None:
     """Sim time [s] from ``after_s`` until the estimates of ``team`` agree on every later tick.
 

@@ -224,6 +224,23 @@ def guard_step(
     return 0.0, first
 
 
+def body_scale(position: FloatArray, step: FloatArray, bodies: FloatArray, reach_m: float) -> float:
+    """The largest scale in (1, 1/2, 1/4, 1/8, 0) of ``step`` [m] that keeps clear of ``bodies``.
+
+    ``bodies`` (M, 2) [m; world]: scan returns on other robots' discs. A scaled step is refused
+    when it ends nearer than ``reach_m`` to the nearest of them and nearer than the robot is now
+    (moving away, or along at the same distance, is always allowed). No bodies: 1.
+    """
+    if bodies.shape[0] == 0:
+        return 1.0
+    d_now = float(np.linalg.norm(bodies - position, axis=1).min())
+    for scale in (1.0, 0.5, 0.25, 0.125):
+        d_next = float(np.linalg.norm(bodies - (position + scale * step), axis=1).min())
+        if d_next >= reach_m or d_next >= d_now:
+            return scale
+    return 0.0
+
+
 def edge_breaks(position: FloatArray, p_next: FloatArray, q: FloatArray, margin_m: float, obstacles: FloatArray,
                 params: GuardParams) -> str:
     """Why the step ``position`` -> ``p_next`` breaks the edge to ``q``, or "" if it holds.
@@ -295,6 +312,28 @@ def slide_past(
         sides[j] = sign
     tangential = u - float(u @ e) * e
     out: FloatArray = tangential + sides[j] * max(speed - float(np.linalg.norm(tangential)), 0.0) * side
+    return out
+
+
+def unheard_body(position: FloatArray, bodies: FloatArray, heard: list[FloatArray], radius_m: float,
+                 match_m: float) -> FloatArray | None:
+    """Centre [m; world] of the nearest robot the scan sees where no heard neighbour is; None if none.
+
+    ``bodies`` (M, 2): scan returns on robots [m; world]; ``heard``: the neighbours' reported
+    positions [m; world]. A return within ``radius_m + match_m`` of one of them is that
+    neighbour. The centre is put one radius behind the nearest other return, along its beam.
+    """
+    if bodies.shape[0] == 0:
+        return None
+    keep = np.ones(bodies.shape[0], dtype=bool)
+    for q in heard:
+        keep &= np.linalg.norm(bodies - q, axis=1) > radius_m + match_m
+    if not keep.any():
+        return None
+    rel = bodies[keep] - position
+    dist = np.linalg.norm(rel, axis=1)
+    k = int(np.argmin(dist))
+    out: FloatArray = bodies[keep][k] + radius_m * rel[k] / max(float(dist[k]), 1e-9)
     return out
 
 

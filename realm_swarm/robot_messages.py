@@ -401,6 +401,8 @@ class Telemetry:
     """Age [s, sim time] of each neighbour state the tick's command could use (at most ``agent.stale_s``)."""
     blind_holds: int = 0
     """Ticks so far the robot held still because a teammate gone silent could be in its way."""
+    body_holds: int = 0
+    """Ticks so far the robot's step was cut because it closed in on a robot its own scan sees."""
 
     def to_bytes(self) -> bytes:
         """Encode."""
@@ -460,6 +462,7 @@ class Telemetry:
             get_int(k, d, "replayed", 0) if "replayed" in d else 0,
             _ages(k, maps["peer_age_s"]),
             get_int(k, d, "blind_holds", 0) if "blind_holds" in d else 0,
+            get_int(k, d, "body_holds", 0) if "body_holds" in d else 0,
         )
 
 

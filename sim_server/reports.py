@@ -39,6 +39,7 @@ class AgentReports:
         self.unreachable: dict[int, int] = {}
         self.replayed: dict[int, int] = {}
         self.blind_holds: dict[int, int] = {}
+        self.body_holds: dict[int, int] = {}
         self.peer_age_max_s = 0.0
         """Oldest neighbour state any robot's command could use in the run [s, sim time]."""
         self.failsafe: dict[int, tuple[int, int]] = {}
@@ -58,6 +59,7 @@ class AgentReports:
         self.failsafe[tel.robot_id] = (tel.failsafe_holds, tel.link_losses)
         self.replayed[tel.robot_id] = tel.replayed
         self.blind_holds[tel.robot_id] = tel.blind_holds
+        self.body_holds[tel.robot_id] = tel.body_holds
 
     def all_goals_done(self, robots: int) -> bool:
         """Every robot has reported and has nothing left: goals (it had some) or exploration (done)."""
@@ -149,5 +151,6 @@ class AgentReports:
             "link_losses": sum(n for _, n in self.failsafe.values()),
             "replayed_messages": sum(self.replayed.values()),
             "blind_holds": sum(self.blind_holds.values()),
+            "body_holds": sum(self.body_holds.values()),
             "peer_age_max_s": self.peer_age_max_s,
         }

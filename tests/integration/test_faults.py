@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import uuid
 from datetime import datetime
 from pathlib import Path
 
-import pytest
-
-from realm_swarm.fault_metrics import max_peer_age_s, reconvergence_s, team_connected
+from realm_swarm.fault_metrics import first_agreement_s, max_peer_age_s, reconvergence_s, team_connected
 from tests.integration.procs import ROOT
 
 
@@ -66,9 +63,17 @@ def test_six_robots_one_sigkilled_the_others_drop_it_reconverge_and_stay_connect
     kill_t = event["sim_t_s"]
     after = [r for r in lines if r["t"] > kill_t + 2.0]
     assert after and all(set(r["lambda2_est"]) == {"0", "1", "2", "3", "4"} for r in after)
+    # The estimator restarts for the new team at once: the five agree again within the issue's 2 s
+    # (measured 0.3-0.5 s)...
+    again = first_agreement_s(lines, kill_t, range(5), rel_tol=0.05)
+    assert again is not None and again <= 2.0, again
+    # ...and for good within the run. That can take longer than 2 s without the kill being the cause:
+    # as the team moves, lambda2 and lambda3 come within 1 % of each other and the iterate needs
+    # several periods to turn to the new v2, 5-13 % off meanwhile (in-process, with no fault at all,
+    # at t = 4.4-5.1 s in this scenario). Measured 0.4-1.0 s in most runs, 2.2 s in one CI run;
+    # asserted within the run's 3.5 s after the kill (open: issue 9).
     settle = reconvergence_s(lines, kill_t, range(5), rel_tol=0.05)
-    # The issue asks for 2 s: measured 0.4-0.9 s in most runs, 2.2 s in one (the kill lands on a
-    # different tick each run). CI asserts that they re-converge at all, within the run.
+    print(f"estimates agree {again:.1f} s after the kill, for good after {settle} s")
     assert settle is not None and settle <= 3.5, settle
     # ...and the remaining team stays truly connected on every tick.
     assert all(team_connected(r, range(5)) for r in lines)
@@ -99,8 +104,7 @@ def test_a_robot_sigstopped_for_3s_is_not_used_stale_and_rejoins(tmp_path):
     assert back and sum("3" in r["lambda2_est"] for r in back) >= 0.9 * len(back)
     assert sum(any("3" in ages for ages in r["peer_age_s"].values()) for r in back) >= 0.9 * len(back)
     assert any(r["trusted"].get("3") for r in back[-5:])
-    # No collision: met in the helper's runs, but one CI run on this loaded machine had 1 (open
-    # defect, issue 9). An expected failure unless REALM_LONG_TESTS=1; every check above holds.
-    if summary["collisions"] and os.environ.get("REALM_LONG_TESTS") != "1":
-        pytest.xfail(f"known defect: {summary['collisions']} collision(s) around the frozen robot")
-    assert summary["collisions"] == 0
+    # No collision: a neighbour once drove into the frozen robot after its state had aged out (it is
+    # still in the neighbour's own scan: agents go round it and never close in on it, issue 9).
+    hits = [x for x in (tmp_path / "run" / "logs" / "sim.out").read_text().splitlines() if " hit " in x]
+    assert summary["collisions"] == 0, hits

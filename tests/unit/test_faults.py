@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -16,6 +17,9 @@ from realm_swarm.messages import Link, Links
 from realm_swarm.radio import RadioFilter
 from realm_swarm.wire import pack
 from sim_server.sim import Simulator, load_world
+
+if TYPE_CHECKING:
+    from agents.harness import InProcessTeam as InProcessTeamT
 
 SCENARIO = """
 [robots]
@@ -225,3 +229,50 @@ def test_a_partitioned_team_stops_using_the_other_side_holds_and_rejoins_when_it
     assert all(t.trusted and abs(t.lambda2_est - ref) / ref < 0.01 for t in entry.telemetry)
     assert any(set(t.row) - ({0, 1} if t.robot_id in (0, 1) else {2, 3}) for t in entry.telemetry)
     assert team.sim.counters.collisions == 0
+
+
+def _past_a_dead_teammate(controller: str = "realm") -> tuple[InProcessTeamT, float]:
+    from agents.harness import InProcessTeam
+
+    # Robot 1's process is gone (its token too) but its body stays in the way of robot 0's goal.
+    cfg = load_config(None, ["robots.count=2", "robots.starts=[[2.0, 2.0], [3.2, 2.0]]",
+                             "agent.goals=[{robot = 0, x = 4.6, y = 2.0}]", "agent.start_wait_s=0.5",
+                             f'agent.controller="{controller}"'])
+    team = InProcessTeam(cfg, load_world(cfg), seed=1)
+    team.kill(1)
+    gap = np.inf
+    for _ in range(100):
+        entry = team.step()
+        gap = min(gap, float(np.linalg.norm(entry.obs.positions[0] - entry.obs.positions[1])))
+    return team, gap
+
+
+def test_a_robot_goes_round_a_teammate_its_scan_sees_whose_state_is_gone() -> None:
+    # Regression (issue 9): once a frozen robot's state had aged out, a neighbour drove into it.
+    team, gap = _past_a_dead_teammate()
+    assert team.sim.counters.collisions == 0, team.sim.counters.events
+    assert gap > 2 * team.cfg.robots.radius_m + 0.2
+    assert np.linalg.norm(team.sim.positions[0] - [4.6, 2.0]) < 0.5  # went round it, to the goal
+
+
+def test_the_last_cut_stops_a_robot_short_of_a_teammate_its_scan_sees(monkeypatch) -> None:
+    import agents.realm_control
+
+    # Without going round it (no unheard body for the controller), only the node's last cut is left.
+    monkeypatch.setattr(agents.realm_control, "unheard_body", lambda *args: None)
+    team, gap = _past_a_dead_teammate()
+    assert team.sim.counters.collisions == 0, team.sim.counters.events
+    assert team.nodes[0].body_holds > 0 and gap > 2 * team.cfg.robots.radius_m + 0.2
+
+
+def test_first_agreement_ignores_a_later_lapse_that_reconvergence_counts() -> None:
+    from realm_swarm.fault_metrics import first_agreement_s, reconvergence_s
+
+    def rec(t: float, est: float, trusted: bool = True) -> dict:
+        return {"t": t, "weighted_lambda2": 1.0, "lambda2_est": {"0": est, "1": est},
+                "trusted": {"0": trusted, "1": trusted}}
+
+    records = [rec(1.0, 1.0), rec(1.1, 2.0, False), rec(1.2, 1.03), rec(1.3, 1.2), rec(1.4, 1.0), rec(1.5, 1.0)]
+    assert first_agreement_s(records, 1.05, [0, 1], 0.05) == pytest.approx(0.15)
+    assert reconvergence_s(records, 1.05, [0, 1], 0.05) == pytest.approx(0.35)
+    assert first_agreement_s(records[:2], 1.05, [0, 1], 0.05) is None

@@ -10,10 +10,12 @@ from realm_swarm.follow import (
     RouteOffer,
     Trail,
     any_in_triangle,
+    body_scale,
     choose_route,
     follow_target,
     guard_step,
     segment_clearance,
+    unheard_body,
 )
 
 P = GuardParams()
@@ -148,3 +150,33 @@ def test_segment_clearance_matches_dense_sampling_of_the_segment():
         assert segment_clearance(pts, a, b) == pytest.approx(brute, abs=1e-3)
     assert segment_clearance(np.zeros((0, 2)), a, b) == np.inf
     assert segment_clearance(np.array([[1.0, 1.0]]), np.zeros(2), np.zeros(2)) == pytest.approx(np.sqrt(2))
+
+
+def disc(centre: tuple[float, float], radius: float = R, seen_from: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """Scan returns on the half of a robot's disc that faces ``seen_from``."""
+    c, o = np.array(centre), np.array(seen_from)
+    facing = np.arctan2(*(o - c)[::-1])
+    a = facing + np.linspace(-np.pi / 2, np.pi / 2, 31)
+    return c + radius * np.column_stack((np.cos(a), np.sin(a)))
+
+
+def test_body_scale_refuses_a_step_into_a_robot_the_scan_sees_and_allows_away_and_along():
+    p, bodies = np.zeros(2), disc((1.0, 0.0))  # nearest return 0.7 m ahead
+    reach = R + P.robot_gap_m  # 0.55 m from its surface: centres 0.85 m apart
+    assert body_scale(p, np.array([0.1, 0.0]), bodies, reach) == 1.0  # 0.6 m left
+    assert body_scale(p, np.array([0.2, 0.0]), bodies, reach) == 0.5  # 0.5 m left; half the step 0.6 m
+    near = np.array([0.2, 0.0])  # 0.5 m from it
+    assert body_scale(near, np.array([0.1, 0.0]), bodies, reach) == 0.0
+    assert body_scale(near, np.array([-0.1, 0.0]), bodies, reach) == 1.0
+    assert body_scale(near, np.array([0.0, 0.1]), bodies, reach) == 1.0  # along: no nearer
+    assert body_scale(p, np.array([5.0, 0.0]), np.zeros((0, 2)), reach) == 1.0
+
+
+def test_unheard_body_is_the_nearest_robot_in_the_scan_that_no_heard_neighbour_explains():
+    p = np.zeros(2)
+    bodies = np.vstack((disc((1.0, 0.0)), disc((0.0, 2.0))))
+    np.testing.assert_allclose(unheard_body(p, bodies, [], R, 0.3), [1.0, 0.0], atol=1e-9)
+    # A neighbour heard where the near one is (a state 0.2 m off): the far body is the unheard one.
+    np.testing.assert_allclose(unheard_body(p, bodies, [np.array([1.2, 0.0])], R, 0.3), [0.0, 2.0], atol=1e-9)
+    assert unheard_body(p, bodies, [np.array([1.0, 0.1]), np.array([0.0, 2.0])], R, 0.3) is None
+    assert unheard_body(p, np.zeros((0, 2)), [], R, 0.3) is None

@@ -29,21 +29,10 @@ from tests.unit.test_fuzz_decoders import DECODERS, VALID, _any_msgpack, _mutate
 SWARM = "fz"
 
 
-class _Nothing:
-    def undeclare(self) -> None:
-        pass
-
-
-class _Session:
-    def declare_queryable(self, key: str, callback: Any) -> _Nothing:
-        return _Nothing()
-
-
 class FakeBus:
     """What ``AgentRunner`` needs of a ``Bus``: subscriptions are no-ops, puts are kept."""
 
     def __init__(self) -> None:
-        self.session = _Session()
         self.sent: list[tuple[str, bytes]] = []
 
     def subscribe(self, key: str) -> None:
@@ -53,6 +42,9 @@ class FakeBus:
         pass
 
     def declare_token(self, key: str) -> None:
+        pass
+
+    def declare_queryable(self, key: str, callback: Any) -> None:
         pass
 
     def put(self, key: str, payload: bytes) -> None:

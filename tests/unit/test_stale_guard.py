@@ -17,6 +17,13 @@ def test_a_step_toward_a_recently_silent_teammate_is_refused_and_away_is_allowed
     assert blocking_peer(p, np.array([-0.1, 0.0]), [peer], R, U, horizon_s=2.0) is None
 
 
+def test_the_reachable_disc_covers_the_time_until_the_step_is_taken() -> None:
+    p, step = np.zeros(2), np.array([0.1, 0.0])
+    peer = SilentPeer(3, np.array([1.4, 0.0]), age_s=0.5)  # 1.3 m off after the step; reach 1.2 m
+    assert blocking_peer(p, step, [peer], R, U, horizon_s=2.0) is None
+    assert blocking_peer(p, step, [peer], R, U, horizon_s=2.0, latency_s=0.2) == 3  # reach 1.4 m
+
+
 def test_the_reachable_disc_grows_with_age_until_the_horizon() -> None:
     p, step = np.zeros(2), np.array([0.1, 0.0])
     far = [SilentPeer(1, np.array([3.0, 0.0]), age_s=a) for a in (0.5, 2.5, 3.5)]
