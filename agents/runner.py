@@ -101,7 +101,7 @@ class AgentRunner:
         for key in peer_keys:
             bus.subscribe(key, bulk=self._bulk_peers)
         bus.subscribe_liveliness(keys.alive_all(s))
-        self._queryable = bus.session.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
+        bus.declare_queryable(keys.robot(s, self.me, "goal"), self._on_query)
         bus.declare_token(keys.alive(s, self.me))
 
     def _subscribe_peer(self, peer: int) -> None:
