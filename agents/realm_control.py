@@ -16,6 +16,7 @@ import numpy as np
 from realm_swarm.arraytypes import FloatArray
 from realm_swarm.connectivity import combine_command
 from realm_swarm.follow import (
+    SLIDE_RAMP_M,
     GuardParams,
     RouteOffer,
     Trail,
@@ -158,7 +159,7 @@ class RealmControl:
         others = list(near.values())
         u_n = slide_past(p, u_n, near, self.node.obstacles, 2 * radius + 0.6, self._slide_sides)
         self._slide_sides = {j: v for j, v in self._slide_sides.items()
-                             if j in near and np.linalg.norm(near[j] - p) < 2 * radius + 1.0}
+                             if j in near and np.linalg.norm(near[j] - p) < 2 * radius + 0.6 + SLIDE_RAMP_M + 0.1}
         u_n = u_n + repulsion(p, others, reach_m=2 * radius + 0.5, gain=0.5)
         # A robot the scan sees where no neighbour is heard (frozen, or its state too old to use):
         # go round it as round a neighbour (the node's last cut keeps the gap if this does not).

@@ -275,6 +275,10 @@ def edge_breaks(position: FloatArray, p_next: FloatArray, q: FloatArray, margin_
     return ""
 
 
+SLIDE_RAMP_M = 0.4
+"""Distance [m] beyond a slide's reach over which ``slide_past`` blends its turn in."""
+
+
 def repulsion(position: FloatArray, others: list[FloatArray], reach_m: float, gain: float) -> FloatArray:
     """Push [m/s] away from neighbours closer than ``reach_m``, growing linearly as they get closer."""
     out = np.zeros(2)
@@ -293,13 +297,18 @@ def slide_past(
     obstacles: FloatArray,
     reach_m: float,
     sides: dict[int, float],
+    ramp_m: float = SLIDE_RAMP_M,
 ) -> FloatArray:
     """Turn a velocity that runs into a close robot into one that goes round it.
 
     For the nearest neighbour within ``reach_m`` that ``u`` [m/s] heads into, the component
     toward it is replaced by a sideways one of the same speed; the side is the one with more
     room in the robot's own scan, and sticks (``sides``, by neighbour id) so the robot does not
-    dither in the middle of a corridor. Other velocities pass unchanged.
+    dither in the middle of a corridor. Between ``reach_m`` and ``reach_m + ramp_m`` the turn
+    is blended in linearly, so the command is continuous in the positions (a switch at the
+    reach made runs from the same start diverge on a millimetre's difference: measured, the
+    distributed and centralized demo runs a full step apart at tick 3). Other velocities pass
+    unchanged.
     """
     speed = float(np.linalg.norm(u))
     if speed < 1e-9:
@@ -308,11 +317,11 @@ def slide_past(
     for j, q in others.items():
         d = q - position
         dist = float(np.linalg.norm(d))
-        if 1e-9 < dist < reach_m and float(u @ d) > 0.0 and (best is None or dist < best[1]):
+        if 1e-9 < dist < reach_m + ramp_m and float(u @ d) > 0.0 and (best is None or dist < best[1]):
             best = (j, dist, d / dist)
     if best is None:
         return u
-    j, _, e = best
+    j, dist, e = best
     side = np.array([-e[1], e[0]])
     if j not in sides:
         sign = 1.0
@@ -325,7 +334,9 @@ def slide_past(
             sign = 1.0 if plus >= minus else -1.0
         sides[j] = sign
     tangential = u - float(u @ e) * e
-    out: FloatArray = tangential + sides[j] * max(speed - float(np.linalg.norm(tangential)), 0.0) * side
+    slid = tangential + sides[j] * max(speed - float(np.linalg.norm(tangential)), 0.0) * side
+    w = 1.0 if dist <= reach_m else max(0.0, (reach_m + ramp_m - dist) / max(ramp_m, 1e-9))
+    out: FloatArray = u + w * (slid - u)
     return out
 
 

@@ -1,16 +1,13 @@
 """The paper's navigation scenario in lockstep: robot processes over Zenoh vs the centralized reference.
 
-Both controllers run as real processes. The printed (``paper``) controller is smooth in the
-estimate, so the processes must track the centralized reference within 0.5 m over 200
-ticks; the ``realm`` controller makes discrete choices (which trail point, how far the guard
-lets a step go) that a few-percent estimate difference can flip after ~100 ticks, so there the
-outcome (goals reached, line of sight kept) must match.
+Both controllers run as real processes, and for both the processes must track the centralized
+reference (exact lambda2/v2, in process) within 0.5 m over the first 200 ticks and reach the
+same goals.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import uuid
@@ -59,23 +56,16 @@ def test_navigation_keeps_true_los_with_no_collisions_and_no_false_edges(runs):
 
 
 def test_robot_processes_follow_the_centralized_reference(runs):
-    distributed, summary, central, team, controller = runs
+    distributed, summary, central, team, _ = runs
     deviation = [
         max(np.hypot(*(np.array(line["positions"][str(i)]) - entry.obs.positions[i])) for i in range(4))
         for line, entry in zip(distributed[:200], central[:200], strict=True)
     ]
-    if controller == "paper":
-        assert max(deviation) < 0.5
-    else:
-        assert all(entry.obs.truth.connected for entry in central)
-        # Known defect (issue 4): realm's guard makes discrete choices (a step cut, or turned
-        # 25-75 deg), and a few per cent between the estimated and the exact lambda2/v2 flip
-        # one of them (robot 0 a full step apart at tick 4); since the turned steps the two
-        # runs can go separate ways (median 4.9 m apart over 200 ticks in a clean-clone CI
-        # run; under 0.11 m in a quiet local one). An expected failure unless REALM_LONG_TESTS=1.
-        median = float(np.median(deviation))
-        if median >= 0.5 and os.environ.get("REALM_LONG_TESTS") != "1":
-            pytest.xfail(f"realm: distributed and centralized runs {median:.1f} m apart (median, 200 ticks)")
-        assert median < 0.5, deviation
+    # Both within 0.5 m for the first 200 ticks (the issue's bound). realm's discrete choices
+    # (slide side, step cut, turned step) flip on small differences, so it holds only because
+    # lockstep runs two estimator periods per tick and the slide past a teammate is continuous
+    # (median 4.6 m apart over 250 ticks without them; 0.24 m at most with them, in process).
+    assert max(deviation) < 0.5, [round(d, 2) for d in deviation]
+    assert all(entry.obs.truth.connected for entry in central)
     reached_central = sum(node.goals_reached for node in team.nodes)
     assert summary["goals_reached"] == reached_central

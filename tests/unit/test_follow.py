@@ -131,6 +131,22 @@ def test_slide_past_turns_a_head_on_velocity_sideways_and_keeps_the_side():
     np.testing.assert_allclose(slide_past(me, np.array([0.0, 0.5]), {}, walls, 1.2, {}), [0.0, 0.5])
 
 
+def test_slide_past_blends_its_turn_in_beyond_the_reach_so_the_command_is_continuous():
+    from realm_swarm.follow import slide_past
+
+    me, u, walls = np.array([0.0, 0.0]), np.array([0.0, 0.5]), wall(-1.5, -2.0, -1.5, 2.0)
+
+    def at(dist: float) -> np.ndarray:
+        return slide_past(me, u, {7: np.array([0.0, dist])}, walls, 1.0, {}, ramp_m=0.4)
+
+    np.testing.assert_allclose(at(1.0), at(0.9))  # within the reach: the full turn
+    np.testing.assert_allclose(at(1.4), u)  # past reach + ramp: untouched
+    np.testing.assert_allclose(at(1.2), 0.5 * (at(1.0) + u))  # half way: half the turn
+    # No jump anywhere across the reach (a switch there made runs diverge on a millimetre).
+    steps = [at(d) for d in np.linspace(0.9, 1.5, 121)]
+    assert max(float(np.linalg.norm(b - a)) for a, b in zip(steps, steps[1:])) < 0.02
+
+
 def test_slide_along_walls_drops_only_the_part_into_the_wall():
     from realm_swarm.follow import slide_along_walls
 
