@@ -27,6 +27,12 @@ HIT = 17
 """Log-odds added to the cell a beam ends in (0.85)."""
 MISS = 8
 """Log-odds taken from every cell a beam crosses before its end (0.4)."""
+LATCH = 3 * HIT
+"""An own-layer cell hit this much (three returns net) is a wall for good: later beams crossing it
+are not counted against it. The worlds are static (returns on robots never reach the map), and a
+beam grazing a thin wall crosses the free part of the wall's cells: the office's 0.2 m walls
+got holes from misses along them, and a robot's plan went back and forth between the holes
+(measured: the free reference's robot 0 paced a wall for 300 s). """
 LAYER_CLAMP = 100
 """A layer's log-odds stay in [-5, 5], so one robot's layer never saturates the team's."""
 OCCUPIED = 10
@@ -207,7 +213,8 @@ class OccupancyMap:
         layer = self.layers[self.owner].reshape(-1)
         cells = np.concatenate((free, occ))
         before = layer[cells].astype(np.int32)
-        delta = np.concatenate((np.full(free.size, -MISS, np.int32), np.full(occ.size, HIT, np.int32)))
+        miss = np.where(before[:free.size] >= LATCH, 0, -MISS).astype(np.int32)
+        delta = np.concatenate((miss, np.full(occ.size, HIT, np.int32)))
         after = np.clip(before + delta, -LAYER_CLAMP, LAYER_CLAMP)
         changed = after != before
         cells, before, after = cells[changed], before[changed], after[changed]

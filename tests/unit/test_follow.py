@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -144,7 +146,7 @@ def test_slide_past_blends_its_turn_in_beyond_the_reach_so_the_command_is_contin
     np.testing.assert_allclose(at(1.2), 0.5 * (at(1.0) + u))  # half way: half the turn
     # No jump anywhere across the reach (a switch there made runs diverge on a millimetre).
     steps = [at(d) for d in np.linspace(0.9, 1.5, 121)]
-    assert max(float(np.linalg.norm(b - a)) for a, b in zip(steps, steps[1:])) < 0.02
+    assert max(float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(steps)) < 0.02
 
 
 def test_slide_along_walls_drops_only_the_part_into_the_wall():

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from realm_swarm.mapping import CHUNK, HIT, LAYER_CLAMP, MISS, GridSpec, OccupancyMap, ray_cells
+from realm_swarm.mapping import CHUNK, HIT, LATCH, LAYER_CLAMP, MISS, OCCUPIED, GridSpec, OccupancyMap, ray_cells
 from realm_swarm.robot_messages import MapDelta
 from realm_swarm.wire import DecodeError
 
@@ -69,6 +69,30 @@ def test_layer_counts_hits_and_misses_once_per_scan_and_clamps():
         m.integrate(p, yaw, ranges, angles, max_r)
     assert np.abs(m.layers[0]).max() == LAYER_CLAMP
     assert np.array_equal(m.fused, m.layers[0].astype(np.int32))
+
+
+def test_a_wall_cell_seen_often_enough_keeps_out_beams_that_graze_it():
+    # A thin wall at x = 5.05 (inside cell column 25); a beam head-on from the west ends in it.
+    cell = SPEC.cell_of(np.array([[5.05, 4.1]]))[0]
+    head_on = (np.array([2.0, 4.1]), 0.0, np.array([3.05]), np.array([0.0]), 10.0)
+    # A beam running north along the wall's free side crosses the same cell and ends far away.
+    graze = (np.array([5.01, 1.0]), np.pi / 2, np.array([6.0]), np.array([0.0]), 10.0)
+    assert int(cell[0] * SPEC.cols + cell[1]) in set(ray_cells(SPEC, graze[0], np.array([[5.01, 7.0]]),
+                                                               np.array([True]))[0].tolist())
+
+    def value(m):
+        return int(m.layers[0][cell[0], cell[1]])
+
+    latched, fresh = OccupancyMap(SPEC, 0), OccupancyMap(SPEC, 0)
+    for _ in range(LATCH // HIT):
+        latched.integrate(*head_on)
+    fresh.integrate(*head_on)
+    assert value(latched) >= LATCH and value(fresh) == HIT
+    for _ in range(20):
+        latched.integrate(*graze)
+        fresh.integrate(*graze)
+    assert value(latched) >= LATCH and latched.fused[cell[0], cell[1]] > OCCUPIED  # still a wall
+    assert value(fresh) < 0  # seen once only: the misses win
 
 
 def test_dropped_beams_mark_nothing():
