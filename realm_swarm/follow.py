@@ -275,7 +275,7 @@ def edge_breaks(position: FloatArray, p_next: FloatArray, q: FloatArray, margin_
     return ""
 
 
-SLIDE_RAMP_M = 0.4
+SLIDE_RAMP_M = 0.15
 """Distance [m] beyond a slide's reach over which ``slide_past`` blends its turn in."""
 
 
