@@ -136,6 +136,14 @@ class AgentNode:
         """Whether a message from ``peer`` gets past the radio (always, with the filter off)."""
         return not self.cfg.radio.filter or self.radio.admit(peer)
 
+    def link_up(self, peer: int) -> bool:
+        """The simulated radio links ``peer`` now (a missing message was lost, not out of reach).
+
+        Without the sim's radio (real robots) a robot cannot tell the two apart: always True,
+        and the age limits alone bound what stands in for a missing message.
+        """
+        return not self.cfg.radio.filter or self.radio.linked(peer)
+
     def on_odom(self, odom: Odom) -> None:
         """Own pose for tick ``odom.tick``."""
         self.position = np.array([odom.x_m, odom.y_m])
@@ -333,8 +341,13 @@ class AgentNode:
         self.row_ids = []
         if self.region is None or self.position is None:
             return
-        max_age = 0 if (self.cfg.run.lockstep and not self.pipelined) else 1
-        peers = {j: p for j, p in self.fresh_peers().items() if self.tick - p.state.tick <= max_age}
+        # Lockstep sync: this tick's states. A state lost on a link that is still up is stood in
+        # for by the previous tick's (as real time always does), else every lost message flips
+        # an edge of the Laplacian for one tick and the estimator never settles (measured at
+        # 20 % loss); a link that is gone takes its edge with it at once.
+        exact = self.cfg.run.lockstep and not self.pipelined
+        peers = {j: p for j, p in self.fresh_peers().items()
+                 if self.tick - p.state.tick <= (0 if exact and not self.link_up(j) else 1)}
         ids = sorted(j for j, p in peers.items() if np.hypot(*(self.position - [p.state.x_m, p.state.y_m])) > 0)
         nbs = [
             Neighbour(
@@ -378,10 +391,16 @@ class AgentNode:
         return weights
 
     def est_round(self) -> None:
-        """One estimator round from the neighbours' variables received for it."""
+        """One estimator round from the neighbours' variables received for it.
+
+        A neighbour whose variables for the round were lost is stepped with its last ones
+        (``EstimatorParams.reuse_rounds``), only while its state is within ``agent.stale_s``
+        and the link is up.
+        """
         weights = self._weights()
-        linked = {j: v for j, v in self.est_inbox.items() if j in self.fresh_peers() or j in weights}
-        self.estimator.update(weights, linked)
+        fresh = set(self.fresh_peers())
+        linked = {j: v for j, v in self.est_inbox.items() if j in fresh or j in weights}
+        self.estimator.update(weights, linked, reusable={j for j in fresh if self.link_up(j)})
 
     @property
     def pipelined(self) -> bool:
@@ -402,7 +421,7 @@ class AgentNode:
         weights = self._weights()
         inbox = {j: v for (j, rr), v in self.peer_est.items() if rr == r}
         self.est_missing += sum(1 for j in weights if j not in inbox)
-        self.estimator.update(weights, inbox)
+        self.estimator.update(weights, inbox, reusable={j for j in self.fresh_peers() if self.link_up(j)})
         self.peer_est = {k: v for k, v in self.peer_est.items() if k[1] > r}
 
     @property

@@ -8,28 +8,48 @@ x_i <- x_i - eps sum_j A_ij (x_i - x_j). Rounds come in periods of n (team size 
   degree) into a table; over the next n - 1 rounds the robots flood their tables (merge
   the neighbours'), so at the end every robot of a connected team holds every robot's
   snapshot and the team sums are exact and identical everywhere;
-- at the end of the period: lambda2 = x^T L x / |x - mean x|^2 of the snapshot (the
-  Rayleigh quotient; L 1 = 0), v2_i = (x_i - mean) / |x - mean| is the unit-norm
-  estimate for the controller (one period old), the current x is deflated by the same
-  mean (P keeps the mean, so this removes drift exactly) and rescaled by a power of two
-  common to all robots; eps = 0.499 / (max weighted degree) keeps P positive semi-definite.
+- at the end of the period a robot with the complete table computes the period's
+  ``PeriodResult``: lambda2 = x^T L x / |x - mean x|^2 of the snapshot (the Rayleigh
+  quotient; L 1 = 0), the snapshot mean, |x - mean|^2 and max |x - mean|; v2_i =
+  (x_i - mean) / |x - mean| is the unit-norm estimate for the controller (one period old);
+- results flood too (each robot sends its last few), so a robot whose table came out
+  incomplete (a lost message) takes the identical result from a neighbour a round later;
+- the result of period p deflates the iterate at the start of period p + 1 (the robot that
+  takes it from a neighbour: when it arrives): x <- (x - mean) 2^-shift (P keeps the mean,
+  so this removes drift; the power of two is common to all), and eps = 0.499 / (max
+  weighted degree), at most ``max_step`` / lambda2, from then on. A robot that deflates
+  after taking its snapshot of the period converts its own terms (x' = (x - mean) 2^-shift,
+  (L x)' = (L x) 2^-shift) and floods them anew, so a result one round late does not spoil
+  the next period.
 
 Why flooding rather than Metropolis averaging: averaging is inexact after a bounded
 number of rounds on sparse graphs (a path of 8 mixes in ~n^2 rounds), and per-robot
 errors in the deflation and the norm bend the vector the iteration converges on. With
 exact sums and common scaling the iterate is the centralized one, step for step.
 
+Lost and late messages (a lossy radio): a neighbour whose variables for this round are
+missing is stepped with the last ones heard from it, at most ``reuse_rounds`` rounds old
+(the caller says whose may be reused: neighbours whose state is within the age limit).
+That is only close to the current value while x changes slowly per round, hence the cap
+eps lambda2 <= ``max_step`` (a well-connected team otherwise has 1 - eps lambda2 ~ 0.3).
+Every x carries its deflation generation ``gen`` (the period of the last result applied);
+a value of an older generation is carried forward through the deflations applied since,
+one of a generation this robot cannot reach is not used. Snapshots of different
+generations never meet in one table.
+
 x is kept across control ticks (warm start). The estimate is ``trusted`` only after
-``min_periods`` complete periods since the last restart and while the iterate is near an
-eigenvector (relative residual |L x - lambda2 x| / (lambda2 |x|) below ``residual_tol``);
-until then the controller must hold the robot still. A change of team (liveliness)
-restarts the estimator under a new ``epoch``; robots only combine values of the same
-epoch and round.
+``min_periods`` results since the last restart, while the newest result is at most
+``max_result_age`` periods old and the iterate was near an eigenvector (relative residual
+|L x - lambda2 x| / (lambda2 |x|) below ``residual_tol``): a consistency test, not a
+"every message arrived" test. Until then the controller must hold the robot still. A
+change of team (liveliness) restarts the estimator under a new ``epoch``; robots only
+combine values of the same epoch.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,8 +57,38 @@ import numpy as np
 COLLAPSED_NORM2 = 1e-20
 """Per robot: a snapshot |x - mean x|^2 at most this (x is rescaled to O(1) each period) has collapsed."""
 
+MAX_RESULTS = 3
+"""Results a robot sends each round (its newest ones): a few periods of slack for a lossy link."""
+
 Terms = tuple[float, float, float, float, float]
 """One robot's snapshot terms: x, x^2, x (L x), (L x)^2, weighted degree."""
+
+
+@dataclass(frozen=True)
+class PeriodResult:
+    """What a complete snapshot table of one period gives; identical on every robot that has it."""
+
+    period: int
+    base_gen: int
+    """Deflation generation the snapshot's x were in."""
+    mean: float
+    """Mean of the snapshot x (generation ``base_gen``)."""
+    max_dev: float
+    """max |x_i - mean| of the snapshot (0: collapsed)."""
+    norm2: float
+    """|x - mean|^2 of the snapshot (<= COLLAPSED_NORM2 n: collapsed, start again)."""
+    lambda2: float
+    residual: float
+    """|L x - lambda2 x| / (lambda2 |x|) of the snapshot (inf: collapsed)."""
+    top_degree: float
+    """Largest weighted degree in the snapshot (sets eps)."""
+    min_degree: float = math.inf
+    """Smallest weighted degree in the snapshot: lambda2 <= n / (n - 1) min degree (Fiedler's bound)."""
+
+    @property
+    def collapsed(self) -> bool:
+        """The snapshot had no non-constant part left."""
+        return not math.isfinite(self.residual) or self.max_dev <= 0.0
 
 
 @dataclass(frozen=True)
@@ -50,13 +100,21 @@ class EstimatorVars:
     """Team membership version: only robots with the same epoch are combined."""
     round: int
     x: float
-    """Iterate component (used in the power round)."""
+    """Iterate component (used in the power round), in deflation generation ``gen``."""
     table: dict[int, Terms]
-    """Snapshot terms of every robot heard of so far in this period."""
+    """Snapshot terms of every robot heard of so far in period ``table_period``."""
     row: dict[int, float] | None = None
     """The sender's own A_ji by neighbour j: receivers use (A_ij + A_ji) / 2, so both ends of an
     edge step with the same weight even when their own values differ (stale gamma, timing).
     None: not sent; the receiver uses its own A_ij."""
+    gen: int = -1
+    """Period of the last result whose deflation ``x`` includes (-1: none since the restart)."""
+    table_period: int = -1
+    """Period whose snapshots ``table`` holds (-1: none)."""
+    table_gen: int = -1
+    """Deflation generation of the table's snapshots."""
+    results: tuple[PeriodResult, ...] = ()
+    """The sender's newest period results (at most ``MAX_RESULTS``)."""
 
 
 @dataclass(frozen=True)
@@ -68,9 +126,15 @@ class EstimatorParams:
     2 x degree) has eps lambda2 = 1, P annihilates v2 in one step and the estimate froze at its first
     value (measured: a 2-robot team kept lambda2 = 1.977 while the true value moved)."""
     min_periods: int = 3
-    """Complete periods after a restart before the estimate may be trusted."""
+    """Results after a restart before the estimate may be trusted."""
     residual_tol: float = 0.1
     """Trusted while |L x - lambda2 x| <= residual_tol lambda2 |x| (x near an eigenvector)."""
+    reuse_rounds: int = 4
+    """A neighbour's variables stand in for missing ones for at most this many rounds."""
+    max_result_age: int = 2
+    """Trusted only while the newest result is from at most this many periods before the current one."""
+    max_step: float = 0.25
+    """eps lambda2 is kept at most this (eps from the previous result), so x changes slowly per round."""
 
 
 @dataclass
@@ -87,20 +151,41 @@ class FiedlerEstimator:
     lambda2: float = 0.0
     """Latest lambda2 estimate (>= 0)."""
     residual: float = math.inf
-    """Relative eigen-residual of the last complete snapshot."""
+    """Relative eigen-residual of the newest result."""
     complete: bool = False
-    """The last period had every robot's terms."""
+    """This robot's own table of the last period had every robot's terms."""
+    gen: int = -1
+    """Period of the last result applied to ``x`` (its deflation generation)."""
+    reused: int = 0
+    """Neighbour values taken from an earlier round (their variables for the round were missing)."""
+    resyncs: int = 0
+    """Times the iterate could not follow the team's deflations and started again from a random x."""
     _v2: float = 0.0
+    _v2_ok: bool = False
     _v2_all: dict[int, float] = field(default_factory=dict)
-    _snap_x: float = 0.0
     _eps: float = 0.0
     _table: dict[int, Terms] = field(default_factory=dict)
     _table_period: int = -1
     """Period index (round // period) the table belongs to."""
     _snap_on_time: bool = False
     """The table's own snapshot was taken at the period's first round (not late)."""
+    _snap_gen: int = -1
+    _snap_raw: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Own snapshot x, (L x)_i and weighted degree (generation ``_snap_gen``)."""
+    _snaps: dict[int, tuple[int, float, dict[int, Terms]]] = field(default_factory=dict)
+    """Own recent tables by period: (generation, own snapshot x or nan if late, table)."""
     _steps: int = 0
     _row: dict[int, float] | None = None
+    _heard: dict[int, EstimatorVars] = field(default_factory=dict)
+    """Each neighbour's newest variables of this epoch."""
+    _results: dict[int, PeriodResult] = field(default_factory=dict)
+    """Newest results known, by period (own and flooded)."""
+    _est_period: int = -1
+    _bounded: bool = False
+    """The newest result's lambda2 is within Fiedler's bound n / (n - 1) min degree."""
+    """Period of the result the current lambda2 comes from."""
+    _affine: dict[int, tuple[int, float, float] | None] = field(default_factory=dict)
+    """Deflations applied, by generation: (previous generation, offset, scale); None: a random restart."""
 
     def __post_init__(self) -> None:
         self.restart(self.team_size, self.epoch)
@@ -119,102 +204,242 @@ class FiedlerEstimator:
         self.round = 0
         # A random start has a component along v2 with probability 1.
         self.x = float(self.rng.normal())
-        self._snap_x = self.x
+        self.gen = -1
         self._v2 = 0.0
+        self._v2_ok = False
         self._v2_all = {}
         self._eps = self.params.eps_scale / max(team_size - 1, 1)
         self._table = {}
         self._table_period = -1
         self._snap_on_time = False
+        self._snap_gen = -1
+        self._snaps = {}
         self.lambda2 = 0.0
         self.residual = math.inf
         self.complete = False
         self._steps = 0
+        self._heard = {}
+        self._results = {}
+        self._est_period = -1
+        self._bounded = False
+        self._affine = {}
 
     def vars(self) -> EstimatorVars:
         """The variables to send to the neighbours for the current round."""
+        newest = tuple(self._results[p] for p in sorted(self._results)[-MAX_RESULTS:])
         return EstimatorVars(self.robot_id, self.epoch, self.round, self.x, dict(self._table),
-                             None if self._row is None else dict(self._row))
+                             None if self._row is None else dict(self._row), self.gen, self._table_period,
+                             self._snap_gen, newest)
 
     def set_row(self, weights: dict[int, float]) -> None:
         """This robot's A_ij by neighbour, sent with the next variables (for symmetric weights)."""
         self._row = {int(j): float(w) for j, w in weights.items()}
 
-    def update(self, weights: dict[int, float], neighbours: dict[int, EstimatorVars]) -> None:
-        """Advance one round from the neighbours' variables of the same epoch and round.
+    def update(self, weights: dict[int, float], neighbours: dict[int, EstimatorVars],
+               reusable: Collection[int] | None = None) -> None:
+        """Advance one round from the neighbours' variables.
 
-        ``weights`` maps neighbour id to A_ij (missing = 0). Neighbours with another epoch
-        or round are ignored this round. The caller may jump ``round`` forward (a robot
-        that skipped control ticks); a period whose start this robot missed is flooded
-        but not used, and the next period starts clean.
+        ``weights`` maps neighbour id to A_ij (missing = 0). ``neighbours`` holds the variables
+        received (normally for this round; others of the same epoch are remembered). A
+        neighbour in ``reusable`` (default: the keys of ``weights``) whose variables for this
+        round are missing is stepped with its newest ones, if at most ``reuse_rounds`` old.
+        The caller may jump ``round`` forward (a robot that skipped control ticks); a period
+        whose start this robot missed is flooded but not used, and the next period starts clean.
         """
-        peers = [
-            v for j, v in neighbours.items() if j != self.robot_id and v.epoch == self.epoch and v.round == self.round
-        ]
+        for j, v in neighbours.items():
+            if j == self.robot_id or v.robot_id != j or v.epoch != self.epoch or v.round > self.round:
+                continue
+            held = self._heard.get(j)
+            if held is None or held.round <= v.round:
+                self._heard[j] = v
+            for res in v.results:
+                self._learn(res)
+        period_index = self.round // self.period
         phase = self.round % self.period
+        self._apply_due(period_index)
+        allowed = set(weights) if reusable is None else set(reusable)
+        peers: list[tuple[EstimatorVars, float]] = []
+        for j, v in self._heard.items():
+            if v.round != self.round:
+                if j not in allowed or self.round - v.round > self.params.reuse_rounds:
+                    continue
+                self.reused += 1
+            xj = self._carry(v.x, v.gen)
+            if xj is not None:
+                peers.append((v, xj))
         # Symmetric weights: the mean of both ends' values (a neighbour silent this round: our half).
-        weights = {
+        w = {
             v.robot_id: float(weights.get(v.robot_id, 0.0)) if v.row is None
             else 0.5 * (float(weights.get(v.robot_id, 0.0)) + float(v.row.get(self.robot_id, 0.0)))
-            for v in peers
+            for v, _ in peers
         }
-        lx = sum(w * (self.x - v.x) for v, w in zip(peers, weights.values(), strict=True))
-        period_index = self.round // self.period
+        lx = sum(w[v.robot_id] * (self.x - xj) for v, xj in peers)
         if phase == 0 or period_index != self._table_period:
-            degree = sum(float(weights.get(v.robot_id, 0.0)) for v in peers)
-            self._snap_x = self.x
+            degree = sum(w.values())
             self._table_period = period_index
             self._snap_on_time = phase == 0
+            self._snap_gen = self.gen
+            self._snap_raw = (self.x, lx, degree)
             # A late snapshot is from a later power step than the others': keep it out of
             # every table (they come out incomplete, so nobody uses this period), but still
             # forward the others' terms.
             own = {self.robot_id: (self.x, self.x * self.x, self.x * lx, lx * lx, degree)}
             self._table = own if self._snap_on_time else {}
-        if phase != 0:
-            for v in peers:
+            self._snaps[period_index] = (self.gen, self.x if self._snap_on_time else math.nan, self._table)
+            for old in [p for p in self._snaps if p < period_index - 2]:
+                del self._snaps[old]
+        for v, _ in peers:
+            if v.table_period == self._table_period and v.table_gen == self._snap_gen:
                 for rid, terms in v.table.items():
                     self._table.setdefault(rid, terms)
         self.x -= self._eps * lx
         if phase == self.period - 1:
-            self._finish_period()
+            self._finish_period(period_index)
         self.round += 1
 
-    def _finish_period(self) -> None:
+    # ---- periods, results and deflation ----------------------------------------------------
+    def _finish_period(self, period_index: int) -> None:
         n = self.team_size
-        if not self._snap_on_time:
-            # This robot's snapshot is from a later power step than the others': unusable.
-            self.complete = False
+        self.complete = self._snap_on_time and len(self._table) == n
+        if not self.complete or period_index in self._results:
             return
-        self.complete = len(self._table) == n
         terms = np.array(list(self._table.values()))
         k = terms.shape[0]
         sum_x, sum_x2, sum_xlx, sum_lx2 = (float(s) for s in terms[:, :4].sum(axis=0))
         mean = sum_x / k
         norm2 = sum_x2 - k * mean * mean
-        self._steps += 1
+        top_degree = float(terms[:, 4].max())
+        min_degree = float(terms[:, 4].min())
+        max_dev = float(np.max(np.abs(terms[:, 0] - mean)))
         if n >= 2 and norm2 <= COLLAPSED_NORM2 * k:
             # The iterate has no non-constant part left: P = I - eps L can annihilate v2 (a pair has
             # eps lambda2 = 1), and after a partition heals each side's x may be 0. Its Rayleigh
-            # quotient means nothing: untrusted, and start again from a random x. Every robot holds
-            # the same table, so all of them do this at the same round.
-            self.residual = math.inf
-            self.x = float(self.rng.normal())
-            return
-        if n >= 2 and norm2 > 0.0:
-            self.lambda2 = max(sum_xlx / norm2, 0.0)
+            # quotient means nothing: untrusted, and start again from a random x.
+            res = PeriodResult(period_index, self._snap_gen, mean, 0.0, 0.0, 0.0, math.inf, top_degree, min_degree)
+        elif n >= 2 and norm2 > 0.0:
+            lam = max(sum_xlx / norm2, 0.0)
             # |L x - lambda x| / (lambda |x|): how far the iterate is from an eigenvector.
-            spread = max(sum_lx2 / norm2 - self.lambda2**2, 0.0)
-            self.residual = math.sqrt(spread) / max(self.lambda2, 1e-12)
-            self._v2 = (self._snap_x - mean) / math.sqrt(norm2)
-            self._v2_all = {rid: (t[0] - mean) / math.sqrt(norm2) for rid, t in self._table.items()}
-            # Same table on every robot -> same shift on every robot.
-            shift = math.floor(math.log2(float(np.max(np.abs(terms[:, 0] - mean)))))
-            self.x = math.ldexp(self.x - mean, -shift)
-            top_degree = float(terms[:, 4].max())
-            if top_degree > 1e-9:
+            spread = max(sum_lx2 / norm2 - lam**2, 0.0)
+            res = PeriodResult(period_index, self._snap_gen, mean, max_dev, norm2, lam,
+                               math.sqrt(spread) / max(lam, 1e-12), top_degree, min_degree)
+        else:
+            return
+        self._learn(res)
+
+    def _learn(self, res: PeriodResult) -> None:
+        """A period's result (own or a neighbour's): the newest sets the estimate; all wait to deflate."""
+        if res.period in self._results or res.period <= self.gen:
+            return
+        if self._results and res.period < min(self._results) and len(self._results) >= MAX_RESULTS:
+            return
+        self._results[res.period] = res
+        for old in sorted(self._results)[:-MAX_RESULTS]:
+            del self._results[old]
+        if res.period > self._est_period:
+            self._est_period = res.period
+            self._steps += 1
+            self.lambda2 = res.lambda2
+            self.residual = res.residual
+            n = self.team_size
+            # Well above Fiedler's bound the quotient is not lambda2: the iterate has settled on
+            # another mode (measured: delayed values at 20 % loss made the top mode grow with a
+            # small residual). Near the bound (nearly complete graphs, lambda2 ~ lambda3) an
+            # iterate within the residual tolerance may be a little above it.
+            bound = n / (n - 1) * res.min_degree * (1.0 + self.params.residual_tol) if n >= 2 else 0.0
+            self._bounded = res.lambda2 <= bound
+            gen, snap_x, table = self._snaps.get(res.period, (-2, math.nan, {}))
+            usable = gen == res.base_gen and not res.collapsed
+            self._v2_ok = usable and math.isfinite(snap_x)
+            if usable:
+                scale = 1.0 / math.sqrt(res.norm2)
+                self._v2 = (snap_x - res.mean) * scale if self._v2_ok else 0.0
+                self._v2_all = {rid: (t[0] - res.mean) * scale for rid, t in table.items()}
+            else:
+                self._v2_all = {}
+        if res.collapsed:
+            # Start again at once (a random x is not a function of the old one: no ordering needed).
+            self._restart_iterate(res.period)
+
+    def _apply_due(self, period_index: int) -> None:
+        """Deflate by every known result of a past period not applied yet, oldest first."""
+        for p in sorted(self._results):
+            if p > period_index - 1 or p <= self.gen:
+                continue
+            res = self._results[p]
+            offset = self._carry(res.mean, res.base_gen)
+            scale_to_now = self._scale_since(res.base_gen)
+            if offset is None or scale_to_now is None:
+                # A deflation between its generation and ours is unknown here: follow the team from a
+                # random x (the residual test keeps the estimate untrusted until it converges again).
+                self.resyncs += 1
+                self._restart_iterate(p)
+                continue
+            dev = res.max_dev * scale_to_now
+            shift = math.floor(math.log2(dev)) if dev > 0.0 else 0
+            scale = math.ldexp(1.0, -shift)
+            self.x = (self.x - offset) * scale
+            self._affine[p] = (self.gen, offset, scale)
+            self.gen = p
+            if res.top_degree > 1e-9:
                 # (A period with no edges at all, as before the first neighbour states,
                 # keeps the old step: eps ~ 1 / 0 would blow the iterate up.)
-                self._eps = self.params.eps_scale / top_degree
+                self._eps = self.params.eps_scale / res.top_degree
+                if res.lambda2 > 0.0 and not res.collapsed:
+                    # Keep rho = 1 - eps lambda2 >= 1 - max_step: a value reused from an earlier
+                    # round is then close to the current one (measured: a still 4-robot team with
+                    # all-pairs links, rho = 0.33, stepped with values 3-80x too large at 20 % loss).
+                    self._eps = min(self._eps, self.params.max_step / res.lambda2)
+        for old in [g for g in self._affine if g < self.gen - 4 * MAX_RESULTS]:
+            del self._affine[old]
+        if self._table_period == period_index and self._snap_on_time and self._snap_gen != self.gen:
+            # Deflated after this period's snapshot: the own terms in the new generation, flooded
+            # afresh (the old generation's table would never meet the others').
+            x, lx, degree = self._snap_raw
+            carried, factor = self._carry(x, self._snap_gen), self._scale_since(self._snap_gen)
+            snap_x = math.nan
+            if carried is None or factor is None:
+                self._snap_on_time = False
+                self._table = {}
+            else:
+                snap_x, lx = carried, lx * factor
+                self._table = {self.robot_id: (snap_x, snap_x * snap_x, snap_x * lx, lx * lx, degree)}
+                self._snap_raw = (snap_x, lx, degree)
+            self._snap_gen = self.gen
+            self._snaps[period_index] = (self.gen, snap_x, self._table)
+
+    def _restart_iterate(self, period: int) -> None:
+        self.x = float(self.rng.normal())
+        self._affine[period] = None
+        self.gen = period
+
+    def _chain(self, gen: int) -> list[tuple[float, float]] | None:
+        """The deflations (offset, scale) from generation ``gen`` to ours, oldest first; None if unknown."""
+        steps: list[tuple[float, float]] = []
+        g = self.gen
+        while g != gen:
+            if g < gen or g not in self._affine:
+                return None
+            link = self._affine[g]
+            if link is None:
+                return None
+            prev, offset, scale = link
+            steps.append((offset, scale))
+            g = prev
+        steps.reverse()
+        return steps
+
+    def _carry(self, value: float, gen: int) -> float | None:
+        """A value of generation ``gen`` in this robot's generation (None: not reachable)."""
+        steps = self._chain(gen)
+        if steps is None:
+            return None
+        for offset, scale in steps:
+            value = (value - offset) * scale
+        return value
+
+    def _scale_since(self, gen: int) -> float | None:
+        steps = self._chain(gen)
+        return None if steps is None else math.prod(s for _, s in steps)
 
     @property
     def v2(self) -> float:
@@ -227,11 +452,15 @@ class FiedlerEstimator:
 
     @property
     def trusted(self) -> bool:
-        """Enough complete periods since the last restart, and the iterate is near an eigenvector.
+        """Enough results since the last restart, the newest recent, and the iterate near an eigenvector.
 
         The residual test, not a "lambda2 stopped changing" test: in motion lambda2 moves
-        by design, and a converged iterate tracks it.
+        by design, and a converged iterate tracks it. Nor an "every message arrived" test:
+        a result flooded from a neighbour is the same result.
         """
-        if self.team_size < 2 or not self.complete or self._steps < self.params.min_periods:
+        if self.team_size < 2 or not self._v2_ok or not self._bounded or self._steps < self.params.min_periods:
+            return False
+        current = max(self.round - 1, 0) // self.period
+        if current - self._est_period > self.params.max_result_age:
             return False
         return self.residual <= self.params.residual_tol

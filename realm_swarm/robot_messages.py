@@ -16,7 +16,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from realm_swarm.estimator import EstimatorVars, Terms
+from realm_swarm.estimator import MAX_RESULTS, EstimatorVars, PeriodResult, Terms
 from realm_swarm.mapping import CHUNK
 from realm_swarm.messages import MAX_ROBOTS, MAX_TICK
 from realm_swarm.team import Record, parse_records
@@ -142,13 +142,40 @@ def _vars_dict(v: EstimatorVars) -> dict[str, Any]:
     out: dict[str, Any] = {
         "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
         "table_ids": struct.pack(f"<{len(ids)}H", *ids), "table_terms": struct.pack(f"<{len(terms)}d", *terms),
-        "row": None,
+        "row": None, "gen": v.gen, "table_period": v.table_period, "table_gen": v.table_gen,
+        "results": b"".join(struct.pack(_RESULT_FORMAT, r.period, r.base_gen, r.mean, r.max_dev, r.norm2, r.lambda2,
+                                        r.residual, r.top_degree, r.min_degree) for r in v.results),
     }
     if v.row is not None:
         row_ids = sorted(v.row)
         out["row"] = [struct.pack(f"<{len(row_ids)}H", *row_ids),
                       struct.pack(f"<{len(row_ids)}d", *(v.row[j] for j in row_ids))]
     return out
+
+
+_RESULT_FORMAT = "<2q7d"
+"""One period result on the wire: period, base generation, mean, max |x - mean|, |x - mean|^2, lambda2,
+residual (+inf: collapsed), top and least weighted degree."""
+_RESULT_SIZE = struct.calcsize(_RESULT_FORMAT)
+
+
+def _parse_results(k: str, raw: Any) -> tuple[PeriodResult, ...]:
+    """Flooded period results: at most ``MAX_RESULTS``, each checked field by field."""
+    if raw is None:
+        return ()
+    if not isinstance(raw, bytes) or len(raw) % _RESULT_SIZE or len(raw) > MAX_RESULTS * _RESULT_SIZE:
+        raise DecodeError(f"{k}.results: expected at most {MAX_RESULTS} packed results of {_RESULT_SIZE} bytes")
+    out = []
+    for period, base, mean, dev, norm2, lam, residual, degree, least in struct.iter_unpack(_RESULT_FORMAT, raw):
+        ok = (0 <= period <= 2**62 and -1 <= base < period and abs(mean) <= 1e150 and 0.0 <= dev <= 1e150
+              and 0.0 <= norm2 <= 1e300 and 0.0 <= lam <= 1e6 and residual >= 0.0
+              and 0.0 <= least <= degree <= MAX_ROBOTS)
+        if not ok:  # NaN fails every comparison
+            raise DecodeError(f"{k}.results: a field is NaN, infinite or out of range (period {period})")
+        out.append(PeriodResult(period, base, mean, dev, norm2, lam, residual, degree, least))
+    if len({r.period for r in out}) != len(out):
+        raise DecodeError(f"{k}.results: periods must be distinct")
+    return tuple(out)
 
 
 _TERM_BOUNDS = ((-1e150, 1e150), (0.0, 1e300), (-1e300, 1e300), (0.0, 1e300), (0.0, float(MAX_ROBOTS)))
@@ -185,7 +212,16 @@ def _parse_vars(k: str, d: Any) -> EstimatorVars:
         get_float(k, d, "x", -1e150, 1e150),
         table,
         _parse_row(k, d.get("row")),
+        _optional_int(k, d, "gen"),
+        _optional_int(k, d, "table_period"),
+        _optional_int(k, d, "table_gen"),
+        _parse_results(k, d.get("results")),
     )
+
+
+def _optional_int(k: str, d: dict[str, Any], name: str) -> int:
+    """An integer field in [-1, 2^62] that may be absent (-1: none)."""
+    return get_int(k, {name: d.get(name, -1)}, name, -1, 2**62)
 
 
 def _distinct_ids(k: str, raw: bytes) -> tuple[int, ...]:

@@ -126,3 +126,36 @@ def test_a_neighbour_not_heard_this_tick_gives_no_edge():
     node.peers[3] = dataclasses.replace(stale, state=dataclasses.replace(stale.state, tick=stale.state.tick - 2))
     node.prepare_edges()
     assert 3 not in node.row_ids and set(node.row_ids) == {1, 2}
+
+
+def test_a_state_lost_on_a_live_link_is_stood_in_for_by_the_previous_one_and_a_dead_link_drops_the_edge():
+    t = team("run.lockstep=true")
+    for _ in range(3):
+        t.step()
+    node = t.nodes[0]
+    assert set(node.row_ids) == {1, 2, 3} and node.radio.linked(3)
+    held = node.peers[3]
+    node.peers[3] = dataclasses.replace(held, state=dataclasses.replace(held.state, tick=held.state.tick - 1))
+    node.prepare_edges()
+    assert 3 in node.row_ids  # the link is up: this tick's state was lost, last tick's stands in
+    node.radio._links = {j: p for j, p in (node.radio._links or {}).items() if j != 3}
+    node.prepare_edges()
+    assert 3 not in node.row_ids  # out of reach: the edge goes at once
+
+
+def test_a_still_team_under_20_percent_loss_trusts_estimates_that_are_mostly_right():
+    """Regression: at 20 % loss this still team's trusted estimates were more than 5 % off on
+    69-75 % of trusted robot-ticks (reused nothing, flipped edges on lost states, K4-like
+    graph with 1 - eps lambda2 = 0.33); now 19-23 %, with as many trusted robot-ticks."""
+    t = team("radio.loss=0.2", "agent.k_c=0.0")
+    trusted = errors = 0
+    for k in range(80):
+        entry = t.step()
+        if k >= 20:
+            trusted += sum(tel.trusted for tel in entry.telemetry)
+            errors += sum(abs(tel.lambda2_est - entry.weighted_lambda2) > 0.05 * entry.weighted_lambda2
+                          for tel in entry.telemetry if tel.trusted)
+    assert trusted > 0.4 * 60 * 4
+    assert errors <= 0.3 * trusted
+    assert sum(n.estimator.reused for n in t.nodes) > 0
+

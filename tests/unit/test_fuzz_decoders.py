@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from realm_swarm.estimator import EstimatorVars
+from realm_swarm.estimator import EstimatorVars, PeriodResult
 from realm_swarm.mapping import CHUNK
 from realm_swarm.messages import Clock, CmdVel, Link, Links, Odom, Scan, TruthMsg
 from realm_swarm.robot_messages import Est, Goal, MapDelta, State, Telemetry
@@ -57,7 +57,8 @@ VALID: dict[str, Any] = {
     "links": Links(5, 0.5, "range+los", (Link(0, 1, 0.2, 0.05, 0.02), Link(1, 3))),
     "truth": TruthMsg(5, 0.5, {0: (1.0, 2.0), 1: (3.0, 4.0)}, ((0, 1),), True, 2.0, 0.3, 1),
     "state": _state(),
-    "est": Est(EstimatorVars(2, 5, 8, 0.3, {2: (0.3, 0.09, 0.1, 0.2, 1.5), 4: (0.1, 0.01, 0.0, 0.0, 0.5)})),
+    "est": Est(EstimatorVars(2, 5, 8, 0.3, {2: (0.3, 0.09, 0.1, 0.2, 1.5), 4: (0.1, 0.01, 0.0, 0.0, 0.5)}, None,
+                             1, 2, 1, (PeriodResult(1, 0, 0.1, 1.2, 2.0, 0.6, 0.01, 2.0, 1.0),))),
     "map": _map_delta(),
     "telemetry": _telemetry(),
     "goal": Goal(1.0, 2.0, 3.0),

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from realm_swarm.estimator import EstimatorVars
+from realm_swarm.estimator import MAX_RESULTS, EstimatorVars, PeriodResult
 from realm_swarm.robot_messages import Est, Goal, State, Telemetry
 from realm_swarm.visibility import VisibleRegion
 from realm_swarm.wire import DecodeError
@@ -51,6 +51,52 @@ def test_est_round_trips():
     v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5), 0: (0.5, 0.25, -0.2, 0.3, 2.0)})
     back = Est.from_bytes(Est(v).to_bytes()).vars
     assert back == v
+
+
+def _result(period: int, **change: float) -> PeriodResult:
+    fields = {"mean": 0.1, "max_dev": 1.2, "norm2": 2.0, "lambda2": 0.6, "residual": 0.01, "top_degree": 2.0,
+              "min_degree": 1.0, **change}
+    return PeriodResult(period, period - 1, **fields)
+
+
+def test_est_round_trips_generations_and_flooded_results():
+    collapsed = _result(9, max_dev=0.0, norm2=0.0, lambda2=0.0, residual=math.inf)
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5)}, {0: 0.5}, gen=9, table_period=10,
+                      table_gen=9, results=(_result(8), collapsed))
+    back = Est.from_bytes(Est(v).to_bytes()).vars
+    assert back == v and back.results[1].collapsed
+
+
+def test_est_without_the_loss_fields_decodes_with_none_of_them():
+    raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {})).to_bytes())
+    for key in ("gen", "table_period", "table_gen", "results"):
+        del raw[key]
+    back = Est.from_bytes(msgpack.packb(raw)).vars
+    assert (back.gen, back.table_period, back.table_gen, back.results) == (-1, -1, -1, ())
+
+
+@pytest.mark.parametrize(
+    ("results", "needle"),
+    [
+        ((_result(5, lambda2=math.nan),), "NaN"),
+        ((_result(5, mean=math.inf),), "NaN, infinite"),
+        ((_result(5, residual=-1.0),), "out of range"),
+        ((_result(5, min_degree=3.0),), "out of range"),  # least degree above the top one
+        ((_result(5), _result(5)), "distinct"),
+        (tuple(_result(p) for p in range(MAX_RESULTS + 1)), "at most"),
+    ],
+)
+def test_est_rejects_bad_results(results, needle):
+    payload = Est(EstimatorVars(3, 1, 42, -0.25, {}, results=results)).to_bytes()
+    with pytest.raises(DecodeError, match=needle):
+        Est.from_bytes(payload)
+
+
+def test_est_rejects_bad_generations():
+    raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {})).to_bytes())
+    for key, value in [("gen", -2), ("table_period", "3"), ("table_gen", 2**63), ("results", [1, 2])]:
+        with pytest.raises(DecodeError, match=key):
+            Est.from_bytes(msgpack.packb(dict(raw, **{key: value})))
 
 
 def test_est_rejects_malformed_tables():
