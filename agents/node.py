@@ -83,6 +83,10 @@ class AgentNode:
         self.est_missing = 0
         """Pipelined rounds in which a fresh neighbour's variables for the round were not in."""
         self.goals: list[_GoalSlot] = []
+        self.goal_seq: tuple[int, Goal] | None = None
+        """The sequenced goal with the highest ``seq`` taken so far."""
+        self.goal_replays = 0
+        """Sequenced goals refused as replayed or out of order."""
         self.row: EdgeRow | None = None
         self.row_ids: list[int] = []
         self.invalid_messages = 0
@@ -223,10 +227,24 @@ class AgentNode:
             self.est_inbox[v.robot_id] = v
 
     def on_goal(self, goal: Goal) -> str | None:
-        """Queue ``goal``; returns a rejection reason, or None when accepted."""
+        """Queue ``goal``; returns a rejection reason, or None when accepted.
+
+        A sequenced goal (``goal.seq``) older than the newest one taken is refused and counted in
+        ``goal_replays``; the newest one again (a client's retry) is accepted without being
+        queued a second time. Goals without ``seq`` are not checked.
+        """
         x0, y0, x1, y1 = self._world_box()
         if not (x0 <= goal.x_m <= x1 and y0 <= goal.y_m <= y1):
             return f"goal ({goal.x_m:.2f}, {goal.y_m:.2f}) is outside the world [{x0}, {x1}] x [{y0}, {y1}]"
+        if goal.seq is not None and self.goal_seq is not None:
+            if goal.seq < self.goal_seq[0] or (goal.seq == self.goal_seq[0] and goal != self.goal_seq[1]):
+                self.goal_replays += 1
+                return (f"goal seq {goal.seq} is not newer than seq {self.goal_seq[0]} already taken "
+                        "(a replayed or out-of-order old goal)")
+            if goal == self.goal_seq[1]:
+                return None  # the same goal again (a retry whose answer was lost): queued once
+        if goal.seq is not None:
+            self.goal_seq = (goal.seq, goal)
         self.goals.append(_GoalSlot(goal))
         self.goals_total += 1
         return None

@@ -136,8 +136,11 @@ class AgentRunner:
         except DecodeError as exc:
             self._reject(f"goal: {exc}")
             return f"rejected: {exc}"
+        replays = self.node.goal_replays
         reason = self.cfg.goal_policy.refusal(goal.x_m, goal.y_m, remote=True) or self.node.on_goal(goal)
         if reason is not None:
+            if self.node.goal_replays > replays:
+                self._reject(f"goal: {reason}")  # counted with the invalid messages as well
             log.warning("robot %d refused goal (%.2f, %.2f): %s", self.me, goal.x_m, goal.y_m, reason)
             return f"rejected: {reason}"
         log.info("robot %d accepted goal (%.2f, %.2f) hold %.1fs", self.me, goal.x_m, goal.y_m, goal.hold_s)
@@ -395,7 +398,8 @@ class AgentRunner:
             by_topic[topic] = by_topic.get(topic, 0) + n
         per_tick = ", ".join(f"{t} {n / ticks:.2f}" for t, n in sorted(by_topic.items()))
         subs = f"; peer subscription changes {self.peer_subs.changes}" if self.peer_subs is not None else ""
-        return f"robot {self.me}: {ticks} ticks, received per tick: {per_tick}{subs}; radio {self.node.radio.stats}"
+        return (f"robot {self.me}: {ticks} ticks, received per tick: {per_tick}{subs}; radio {self.node.radio.stats}; "
+                f"goals refused as replayed {self.node.goal_replays}")
 
     def run(self, stop: threading.Event) -> None:
         """Until ``stop``: tick whenever a new scan (with its odometry) has arrived."""

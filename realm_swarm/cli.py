@@ -135,7 +135,9 @@ def _goal(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     swarm = args.swarm or cfg.run.swarm
     try:
-        goal = Goal(float(args.x), float(args.y), float(args.hold))
+        # The wall clock in ns as the sequence number: later goals from any operator host with a
+        # sane clock are newer, and a replay of this one is refused by the robot.
+        goal = Goal(float(args.x), float(args.y), float(args.hold), time.time_ns())
         payload = Goal.parse(goal.to_bytes()).to_bytes()  # same validation the agent applies
     except ValueError as exc:
         print(f"realm goal: {exc}", file=sys.stderr)

@@ -348,26 +348,47 @@ class Est:
         return cls(_parse_vars(cls.KIND, unpack(cls.KIND, payload)))
 
 
+MAX_GOAL_SEQ = 2**62
+"""Largest goal sequence number (``realm goal`` sends the wall clock in ns: ~1.8e18 in 2026)."""
+
+
 @dataclass(frozen=True)
 class Goal:
-    """A goal position [m; world] to hold for ``hold_s`` seconds once reached."""
+    """A goal position [m; world] to hold for ``hold_s`` seconds once reached.
+
+    ``seq``: optional, increasing with every goal its sender sends (``realm goal`` uses the wall
+    clock in ns). A robot refuses a goal whose ``seq`` is below the highest it has taken (a
+    replayed or overtaken old goal); the same ``seq`` again is answered as a duplicate and not
+    queued twice (a client's retry). A goal without ``seq`` (plain JSON from any Zenoh client)
+    is taken as before, and cannot be told from its replay.
+    """
 
     KIND: ClassVar[str] = "goal"
     x_m: float
     y_m: float
     hold_s: float = 0.0
+    seq: int | None = None
 
     def to_bytes(self) -> bytes:
-        """Encode as msgpack."""
-        return pack(self.KIND, {"x_m": self.x_m, "y_m": self.y_m, "hold_s": self.hold_s})
+        """Encode as msgpack (``seq`` only when set)."""
+        body: dict[str, Any] = {"x_m": self.x_m, "y_m": self.y_m, "hold_s": self.hold_s}
+        if self.seq is not None:
+            body["seq"] = self.seq
+        return pack(self.KIND, body)
 
     def to_json(self) -> bytes:
-        """The JSON form any Zenoh client can send."""
-        return json.dumps({"x": self.x_m, "y": self.y_m, "hold_s": self.hold_s}).encode()
+        """The JSON form any Zenoh client can send (``seq`` only when set)."""
+        body: dict[str, Any] = {"x": self.x_m, "y": self.y_m, "hold_s": self.hold_s}
+        if self.seq is not None:
+            body["seq"] = self.seq
+        return json.dumps(body).encode()
 
     @classmethod
     def parse(cls, payload: bytes) -> Goal:
-        """Decode JSON text (``{"x": 3, "y": -1.5, "hold_s": 5}``) or msgpack, told apart by content."""
+        """Decode JSON text or msgpack, told apart by content.
+
+        JSON: ``{"x": 3, "y": -1.5, "hold_s": 5, "seq": 17}``, ``hold_s`` and ``seq`` optional.
+        """
         if not isinstance(payload, bytes | bytearray) or len(payload) > 4096:
             raise DecodeError("goal: payload must be at most 4096 bytes")
         text = bytes(payload).lstrip()
@@ -378,20 +399,29 @@ class Goal:
                 raise DecodeError(f"goal: not valid JSON ({exc})") from None
             if not isinstance(data, dict):
                 raise DecodeError("goal: JSON must be an object")
-            unknown = set(data) - {"x", "y", "hold_s"}
+            unknown = set(data) - {"x", "y", "hold_s", "seq"}
             if unknown:
-                raise DecodeError(f"goal: unknown field(s) {sorted(unknown)}; expected x, y, hold_s")
+                raise DecodeError(f"goal: unknown field(s) {sorted(unknown)}; expected x, y, hold_s, seq")
             return cls(
                 get_float("goal", data, "x", -1e6, 1e6),
                 get_float("goal", data, "y", -1e6, 1e6),
                 get_float("goal", {"hold_s": data.get("hold_s", 0.0)}, "hold_s", 0.0, 1e6),
+                _goal_seq(data),
             )
         d = unpack(cls.KIND, bytes(payload))
         return cls(
             get_float(cls.KIND, d, "x_m", -1e6, 1e6),
             get_float(cls.KIND, d, "y_m", -1e6, 1e6),
             get_float(cls.KIND, d, "hold_s", 0.0, 1e6),
+            _goal_seq(d),
         )
+
+
+def _goal_seq(d: dict[str, Any]) -> int | None:
+    """The optional sequence number: absent or null -> None, else an integer in [0, MAX_GOAL_SEQ]."""
+    if d.get("seq") is None:
+        return None
+    return get_int("goal", d, "seq", 0, MAX_GOAL_SEQ)
 
 
 @dataclass(frozen=True)

@@ -114,6 +114,12 @@ def test_goals_from_realm_goal_and_from_zenoh_cli_reach_the_agent(tmp_path):
 
         put_until('{"x": 3, "y": 1.5}', "accepted goal (3.00, 1.50)")
         put_until('{"x": "three"}', "goal.x: expected a number")
+        # realm goal sent a sequence number (the wall clock in ns): an older one is a replay, refused;
+        # plain JSON without one is still taken.
+        put_until('{"x": 3.5, "y": 1.5, "seq": 1}', "refused goal (3.50, 1.50): goal seq 1 is not newer than seq")
+        put_until('{"x": 3.25, "y": 1.5}', "accepted goal (3.25, 1.50)")
+        newer = realm_goal("0", "4.5", "2.5")
+        assert newer.returncode == 0 and "accepted" in newer.stdout, newer.stderr
         assert agent.poll() is None
 
 

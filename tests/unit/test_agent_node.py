@@ -159,3 +159,16 @@ def test_a_still_team_under_20_percent_loss_trusts_estimates_that_are_mostly_rig
     assert errors <= 0.3 * trusted
     assert sum(n.estimator.reused for n in t.nodes) > 0
 
+
+def test_a_replayed_or_older_sequenced_goal_is_refused_and_counted_and_a_retry_is_not_queued_twice():
+    node = team().nodes[0]
+    assert node.on_goal(Goal(5.0, 5.0, 0.0, seq=100)) is None
+    assert node.on_goal(Goal(5.0, 5.0, 0.0, seq=100)) is None  # the same goal again (a lost answer's retry)
+    assert len(node.goals) == 1 and node.goal_replays == 0
+    why = node.on_goal(Goal(6.0, 5.0, 0.0, seq=99))  # older
+    assert why is not None and "not newer than seq 100" in why and "replayed" in why
+    why = node.on_goal(Goal(7.0, 5.0, 0.0, seq=100))  # same seq, other goal: a forgery or a sender bug
+    assert why is not None and node.goal_replays == 2
+    assert node.on_goal(Goal(8.0, 5.0)) is None  # plain goals (no seq) are taken as ever
+    assert node.on_goal(Goal(8.0, 5.0, 0.0, seq=101)) is None
+    assert [s.goal.x_m for s in node.goals] == [5.0, 8.0, 8.0] and node.goals_total == 3

@@ -196,3 +196,36 @@ def test_a_future_state_held_from_before_the_first_odometry_is_not_fresh_and_is_
     assert 1 not in node.fresh_peers()
     runner.handle(Inbound(keys.robot(SWARM, 1, "state"), _as(VALID["state"], robot_id=1, tick=5, est=None).to_bytes()))
     assert node.peers[1].state.tick == 5 and 1 in node.fresh_peers() and node.replayed == 0
+
+
+_goal_item = st.tuples(st.integers(0, 20), st.integers(0, 10), st.none() | st.integers(0, 50), st.booleans())
+
+
+@fuzz_settings(300)
+@given(items=st.lists(_goal_item, min_size=1, max_size=12))
+def test_fuzz_goal_sequence_numbers_only_newer_goals_are_queued_and_every_refusal_is_counted(items) -> None:
+    """Goals with random, repeated and out-of-order ``seq`` (JSON or msgpack) through the runner:
+    the sequenced goals queued have strictly increasing ``seq``, each refusal is counted once in
+    ``goal_replays`` and ``invalid_messages``, and goals without ``seq`` are always taken."""
+    runner = _runner()
+    node = runner.node
+    newest: int | None = None
+    for x, y, seq, as_json in items:
+        goal = Goal(float(x), float(y), 0.0, seq)
+        before = (len(node.goals), node.goal_replays, node.invalid_messages)
+        answer = runner.goal_verdict(goal.to_json() if as_json else goal.to_bytes())
+        queued = len(node.goals) - before[0]
+        refused = node.goal_replays - before[1]
+        assert node.invalid_messages - before[2] == refused
+        if seq is None:
+            assert answer.startswith("accepted") and queued == 1
+        elif newest is not None and seq < newest:
+            assert answer.startswith("rejected") and "not newer" in answer and refused == 1 and queued == 0
+        else:
+            assert refused + queued <= 1
+            if queued:
+                newest = seq
+            else:  # the newest seq again: its very goal is a duplicate (accepted), another one is refused
+                assert seq == newest and (answer.startswith("accepted") != bool(refused))
+    sequenced = [s.goal.seq for s in node.goals if s.goal.seq is not None]
+    assert sequenced == sorted(set(sequenced))

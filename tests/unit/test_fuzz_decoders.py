@@ -61,7 +61,7 @@ VALID: dict[str, Any] = {
                              1, 2, 1, (PeriodResult(1, 0, 0.1, 1.2, 2.0, 0.6, 0.01, 2.0, 1.0),))),
     "map": _map_delta(),
     "telemetry": _telemetry(),
-    "goal": Goal(1.0, 2.0, 3.0),
+    "goal": Goal(1.0, 2.0, 3.0, 42),
 }
 DECODERS: dict[str, Callable[[bytes], Any]] = {
     "scan": Scan.from_bytes, "odom": Odom.from_bytes, "cmd_vel": CmdVel.from_bytes, "clock": Clock.from_bytes,

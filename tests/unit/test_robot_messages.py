@@ -152,6 +152,29 @@ def test_bad_goals_are_rejected_with_a_reason(payload, needle):
         Goal.parse(payload)
 
 
+@pytest.mark.parametrize("goal", [Goal(3.0, -1.5, 2.0, 17), Goal(3.0, -1.5, 2.0, 0), Goal(3.0, -1.5, 2.0)])
+def test_goal_sequence_number_round_trips_in_json_and_msgpack_and_is_optional(goal):
+    assert Goal.parse(goal.to_bytes()) == goal
+    assert Goal.parse(goal.to_json()) == goal
+    assert (b'"seq"' in goal.to_json()) == (goal.seq is not None)
+
+
+def test_goal_sequence_number_from_a_plain_json_client():
+    assert Goal.parse(b'{"x": 1, "y": 2, "seq": 1765650000000000000}').seq == 1765650000000000000
+    assert Goal.parse(b'{"x": 1, "y": 2, "seq": null}').seq is None
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b'{"x": 1, "y": 1, "seq": -1}', b'{"x": 1, "y": 1, "seq": 1.5}', b'{"x": 1, "y": 1, "seq": "7"}',
+     b'{"x": 1, "y": 1, "seq": true}', b'{"x": 1, "y": 1, "seq": 9223372036854775807}',
+     msgpack.packb({"v": 1, "kind": "goal", "x_m": 1.0, "y_m": 1.0, "hold_s": 0.0, "seq": [1]})],
+)
+def test_bad_goal_sequence_numbers_are_rejected_with_a_reason(payload):
+    with pytest.raises(DecodeError, match=r"goal\.seq"):
+        Goal.parse(payload)
+
+
 def test_telemetry_round_trips():
     t = Telemetry(1, 5, 0.5, 0.7, -0.3, True, {0: 0.5, 2: 0.25}, {0: 1.0, 2: 0.5}, 0.2, 0.8, 1.5, "follower", 3, 900)
     assert Telemetry.from_bytes(t.to_bytes()) == t
