@@ -83,6 +83,10 @@ class AgentNode:
         self.est_missing = 0
         """Pipelined rounds in which a fresh neighbour's variables for the round were not in."""
         self.goals: list[_GoalSlot] = []
+        self.goal_seq: tuple[int, Goal] | None = None
+        """The sequenced goal with the highest ``seq`` taken so far."""
+        self.goal_replays = 0
+        """Sequenced goals refused as replayed or out of order."""
         self.row: EdgeRow | None = None
         self.row_ids: list[int] = []
         self.invalid_messages = 0
@@ -135,6 +139,14 @@ class AgentNode:
     def admits(self, peer: int) -> bool:
         """Whether a message from ``peer`` gets past the radio (always, with the filter off)."""
         return not self.cfg.radio.filter or self.radio.admit(peer)
+
+    def link_up(self, peer: int) -> bool:
+        """The simulated radio links ``peer`` now (a missing message was lost, not out of reach).
+
+        Without the sim's radio (real robots) a robot cannot tell the two apart: always True,
+        and the age limits alone bound what stands in for a missing message.
+        """
+        return not self.cfg.radio.filter or self.radio.linked(peer)
 
     def on_odom(self, odom: Odom) -> None:
         """Own pose for tick ``odom.tick``."""
@@ -215,10 +227,24 @@ class AgentNode:
             self.est_inbox[v.robot_id] = v
 
     def on_goal(self, goal: Goal) -> str | None:
-        """Queue ``goal``; returns a rejection reason, or None when accepted."""
+        """Queue ``goal``; returns a rejection reason, or None when accepted.
+
+        A sequenced goal (``goal.seq``) older than the newest one taken is refused and counted in
+        ``goal_replays``; the newest one again (a client's retry) is accepted without being
+        queued a second time. Goals without ``seq`` are not checked.
+        """
         x0, y0, x1, y1 = self._world_box()
         if not (x0 <= goal.x_m <= x1 and y0 <= goal.y_m <= y1):
             return f"goal ({goal.x_m:.2f}, {goal.y_m:.2f}) is outside the world [{x0}, {x1}] x [{y0}, {y1}]"
+        if goal.seq is not None and self.goal_seq is not None:
+            if goal.seq < self.goal_seq[0] or (goal.seq == self.goal_seq[0] and goal != self.goal_seq[1]):
+                self.goal_replays += 1
+                return (f"goal seq {goal.seq} is not newer than seq {self.goal_seq[0]} already taken "
+                        "(a replayed or out-of-order old goal)")
+            if goal == self.goal_seq[1]:
+                return None  # the same goal again (a retry whose answer was lost): queued once
+        if goal.seq is not None:
+            self.goal_seq = (goal.seq, goal)
         self.goals.append(_GoalSlot(goal))
         self.goals_total += 1
         return None
@@ -333,8 +359,13 @@ class AgentNode:
         self.row_ids = []
         if self.region is None or self.position is None:
             return
-        max_age = 0 if (self.cfg.run.lockstep and not self.pipelined) else 1
-        peers = {j: p for j, p in self.fresh_peers().items() if self.tick - p.state.tick <= max_age}
+        # Lockstep sync: this tick's states. A state lost on a link that is still up is stood in
+        # for by the previous tick's (as real time always does), else every lost message flips
+        # an edge of the Laplacian for one tick and the estimator never settles (measured at
+        # 20 % loss); a link that is gone takes its edge with it at once.
+        exact = self.cfg.run.lockstep and not self.pipelined
+        peers = {j: p for j, p in self.fresh_peers().items()
+                 if self.tick - p.state.tick <= (0 if exact and not self.link_up(j) else 1)}
         ids = sorted(j for j, p in peers.items() if np.hypot(*(self.position - [p.state.x_m, p.state.y_m])) > 0)
         nbs = [
             Neighbour(
@@ -378,10 +409,16 @@ class AgentNode:
         return weights
 
     def est_round(self) -> None:
-        """One estimator round from the neighbours' variables received for it."""
+        """One estimator round from the neighbours' variables received for it.
+
+        A neighbour whose variables for the round were lost is stepped with its last ones
+        (``EstimatorParams.reuse_rounds``), only while its state is within ``agent.stale_s``
+        and the link is up.
+        """
         weights = self._weights()
-        linked = {j: v for j, v in self.est_inbox.items() if j in self.fresh_peers() or j in weights}
-        self.estimator.update(weights, linked)
+        fresh = set(self.fresh_peers())
+        linked = {j: v for j, v in self.est_inbox.items() if j in fresh or j in weights}
+        self.estimator.update(weights, linked, reusable={j for j in fresh if self.link_up(j)})
 
     @property
     def pipelined(self) -> bool:
@@ -402,7 +439,7 @@ class AgentNode:
         weights = self._weights()
         inbox = {j: v for (j, rr), v in self.peer_est.items() if rr == r}
         self.est_missing += sum(1 for j in weights if j not in inbox)
-        self.estimator.update(weights, inbox)
+        self.estimator.update(weights, inbox, reusable={j for j in self.fresh_peers() if self.link_up(j)})
         self.peer_est = {k: v for k, v in self.peer_est.items() if k[1] > r}
 
     @property

@@ -16,7 +16,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from realm_swarm.estimator import EstimatorVars, Terms
+from realm_swarm.estimator import MAX_RESULTS, EstimatorVars, PeriodResult, Terms
 from realm_swarm.mapping import CHUNK
 from realm_swarm.messages import MAX_ROBOTS, MAX_TICK
 from realm_swarm.team import Record, parse_records
@@ -142,13 +142,40 @@ def _vars_dict(v: EstimatorVars) -> dict[str, Any]:
     out: dict[str, Any] = {
         "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
         "table_ids": struct.pack(f"<{len(ids)}H", *ids), "table_terms": struct.pack(f"<{len(terms)}d", *terms),
-        "row": None,
+        "row": None, "gen": v.gen, "table_period": v.table_period, "table_gen": v.table_gen,
+        "results": b"".join(struct.pack(_RESULT_FORMAT, r.period, r.base_gen, r.mean, r.max_dev, r.norm2, r.lambda2,
+                                        r.residual, r.top_degree, r.min_degree) for r in v.results),
     }
     if v.row is not None:
         row_ids = sorted(v.row)
         out["row"] = [struct.pack(f"<{len(row_ids)}H", *row_ids),
                       struct.pack(f"<{len(row_ids)}d", *(v.row[j] for j in row_ids))]
     return out
+
+
+_RESULT_FORMAT = "<2q7d"
+"""One period result on the wire: period, base generation, mean, max |x - mean|, |x - mean|^2, lambda2,
+residual (+inf: collapsed), top and least weighted degree."""
+_RESULT_SIZE = struct.calcsize(_RESULT_FORMAT)
+
+
+def _parse_results(k: str, raw: Any) -> tuple[PeriodResult, ...]:
+    """Flooded period results: at most ``MAX_RESULTS``, each checked field by field."""
+    if raw is None:
+        return ()
+    if not isinstance(raw, bytes) or len(raw) % _RESULT_SIZE or len(raw) > MAX_RESULTS * _RESULT_SIZE:
+        raise DecodeError(f"{k}.results: expected at most {MAX_RESULTS} packed results of {_RESULT_SIZE} bytes")
+    out = []
+    for period, base, mean, dev, norm2, lam, residual, degree, least in struct.iter_unpack(_RESULT_FORMAT, raw):
+        ok = (0 <= period <= 2**62 and -1 <= base < period and abs(mean) <= 1e150 and 0.0 <= dev <= 1e150
+              and 0.0 <= norm2 <= 1e300 and 0.0 <= lam <= 1e6 and residual >= 0.0
+              and 0.0 <= least <= degree <= MAX_ROBOTS)
+        if not ok:  # NaN fails every comparison
+            raise DecodeError(f"{k}.results: a field is NaN, infinite or out of range (period {period})")
+        out.append(PeriodResult(period, base, mean, dev, norm2, lam, residual, degree, least))
+    if len({r.period for r in out}) != len(out):
+        raise DecodeError(f"{k}.results: periods must be distinct")
+    return tuple(out)
 
 
 _TERM_BOUNDS = ((-1e150, 1e150), (0.0, 1e300), (-1e300, 1e300), (0.0, 1e300), (0.0, float(MAX_ROBOTS)))
@@ -185,7 +212,16 @@ def _parse_vars(k: str, d: Any) -> EstimatorVars:
         get_float(k, d, "x", -1e150, 1e150),
         table,
         _parse_row(k, d.get("row")),
+        _optional_int(k, d, "gen"),
+        _optional_int(k, d, "table_period"),
+        _optional_int(k, d, "table_gen"),
+        _parse_results(k, d.get("results")),
     )
+
+
+def _optional_int(k: str, d: dict[str, Any], name: str) -> int:
+    """An integer field in [-1, 2^62] that may be absent (-1: none)."""
+    return get_int(k, {name: d.get(name, -1)}, name, -1, 2**62)
 
 
 def _distinct_ids(k: str, raw: bytes) -> tuple[int, ...]:
@@ -312,26 +348,47 @@ class Est:
         return cls(_parse_vars(cls.KIND, unpack(cls.KIND, payload)))
 
 
+MAX_GOAL_SEQ = 2**62
+"""Largest goal sequence number (``realm goal`` sends the wall clock in ns: ~1.8e18 in 2026)."""
+
+
 @dataclass(frozen=True)
 class Goal:
-    """A goal position [m; world] to hold for ``hold_s`` seconds once reached."""
+    """A goal position [m; world] to hold for ``hold_s`` seconds once reached.
+
+    ``seq``: optional, increasing with every goal its sender sends (``realm goal`` uses the wall
+    clock in ns). A robot refuses a goal whose ``seq`` is below the highest it has taken (a
+    replayed or overtaken old goal); the same ``seq`` again is answered as a duplicate and not
+    queued twice (a client's retry). A goal without ``seq`` (plain JSON from any Zenoh client)
+    is taken as before, and cannot be told from its replay.
+    """
 
     KIND: ClassVar[str] = "goal"
     x_m: float
     y_m: float
     hold_s: float = 0.0
+    seq: int | None = None
 
     def to_bytes(self) -> bytes:
-        """Encode as msgpack."""
-        return pack(self.KIND, {"x_m": self.x_m, "y_m": self.y_m, "hold_s": self.hold_s})
+        """Encode as msgpack (``seq`` only when set)."""
+        body: dict[str, Any] = {"x_m": self.x_m, "y_m": self.y_m, "hold_s": self.hold_s}
+        if self.seq is not None:
+            body["seq"] = self.seq
+        return pack(self.KIND, body)
 
     def to_json(self) -> bytes:
-        """The JSON form any Zenoh client can send."""
-        return json.dumps({"x": self.x_m, "y": self.y_m, "hold_s": self.hold_s}).encode()
+        """The JSON form any Zenoh client can send (``seq`` only when set)."""
+        body: dict[str, Any] = {"x": self.x_m, "y": self.y_m, "hold_s": self.hold_s}
+        if self.seq is not None:
+            body["seq"] = self.seq
+        return json.dumps(body).encode()
 
     @classmethod
     def parse(cls, payload: bytes) -> Goal:
-        """Decode JSON text (``{"x": 3, "y": -1.5, "hold_s": 5}``) or msgpack, told apart by content."""
+        """Decode JSON text or msgpack, told apart by content.
+
+        JSON: ``{"x": 3, "y": -1.5, "hold_s": 5, "seq": 17}``, ``hold_s`` and ``seq`` optional.
+        """
         if not isinstance(payload, bytes | bytearray) or len(payload) > 4096:
             raise DecodeError("goal: payload must be at most 4096 bytes")
         text = bytes(payload).lstrip()
@@ -342,20 +399,29 @@ class Goal:
                 raise DecodeError(f"goal: not valid JSON ({exc})") from None
             if not isinstance(data, dict):
                 raise DecodeError("goal: JSON must be an object")
-            unknown = set(data) - {"x", "y", "hold_s"}
+            unknown = set(data) - {"x", "y", "hold_s", "seq"}
             if unknown:
-                raise DecodeError(f"goal: unknown field(s) {sorted(unknown)}; expected x, y, hold_s")
+                raise DecodeError(f"goal: unknown field(s) {sorted(unknown)}; expected x, y, hold_s, seq")
             return cls(
                 get_float("goal", data, "x", -1e6, 1e6),
                 get_float("goal", data, "y", -1e6, 1e6),
                 get_float("goal", {"hold_s": data.get("hold_s", 0.0)}, "hold_s", 0.0, 1e6),
+                _goal_seq(data),
             )
         d = unpack(cls.KIND, bytes(payload))
         return cls(
             get_float(cls.KIND, d, "x_m", -1e6, 1e6),
             get_float(cls.KIND, d, "y_m", -1e6, 1e6),
             get_float(cls.KIND, d, "hold_s", 0.0, 1e6),
+            _goal_seq(d),
         )
+
+
+def _goal_seq(d: dict[str, Any]) -> int | None:
+    """The optional sequence number: absent or null -> None, else an integer in [0, MAX_GOAL_SEQ]."""
+    if d.get("seq") is None:
+        return None
+    return get_int("goal", d, "seq", 0, MAX_GOAL_SEQ)
 
 
 @dataclass(frozen=True)
