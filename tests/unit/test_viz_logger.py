@@ -283,7 +283,9 @@ def test_the_team_map_is_logged_every_two_sim_seconds_and_at_the_end(tmp_path):
         lg.track_team_map(SPEC)
         for k in range(30):  # 3 s at 10 Hz, a delta every tick
             lg.on_truth(truth(k, ()), 10.0 + 0.1 * k)
-            a.integrate(np.array([2.0 + 0.1 * k, 3.0]), 0.0, np.full(RING.size, 2.0), RING, 10.0)
+            # Beams at the 2 m max range hit nothing (a ring of returns moving with the robot
+            # would be walls the map keeps: the worlds are static).
+            a.integrate(np.array([2.0 + 0.1 * k, 3.0]), 0.0, np.full(RING.size, 2.0), RING, 2.0)
             lg.on_map(delta(a, k), 10.0 + 0.1 * k)
         assert lg.counts.map_deltas == 30 and lg.counts.maps_logged == 2  # at t = 0 s and 2 s
 
