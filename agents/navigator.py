@@ -15,6 +15,7 @@ import numpy as np
 
 from realm_swarm.arraytypes import FloatArray
 from realm_swarm.config import Config
+from realm_swarm.follow import GuardParams
 from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
 from realm_swarm.mapping import OccupancyMap
 from realm_swarm.planner import GridPlanner, Plan, PlannerParams, waypoint
@@ -30,7 +31,8 @@ class Navigator:
         self.robot_id = robot_id
         self.map = omap
         self.planner = GridPlanner(omap.spec, PlannerParams(
-            radius_m=cfg.robots.radius_m, clearance_m=cfg.planner.clearance_m, unknown_cost=cfg.planner.unknown_cost))
+            radius_m=cfg.robots.radius_m, clearance_m=cfg.planner.clearance_m, unknown_cost=cfg.planner.unknown_cost,
+            scan_gap_m=GuardParams().wall_gap_m))
         self.plan: Plan | None = None
         self.plan_goal: tuple[float, float] | None = None
         every = cfg.planner.replan_every_ticks
@@ -57,16 +59,17 @@ class Navigator:
         return tick >= self.next_replan
 
     def replan(self, tick: int, position: FloatArray, goal: tuple[float, float] | None,
-               explore: tuple[float, list[Pick]] | None = None) -> None:
+               explore: tuple[float, list[Pick]] | None = None, returns: FloatArray | None = None) -> None:
         """Re-read the map and grow the cost field from ``position``; path to ``goal`` if any.
 
         ``explore`` = (now [s], the team's picks): without a goal, re-pick the frontier
-        target first and plan to it.
+        target first and plan to it. ``returns`` (M, 2) [m; world]: the own latest scan
+        returns, whose surroundings are blocked at their own precision (``GridPlanner.set_map``).
         """
         start = time.perf_counter()
         self.next_replan = tick + self.cfg.planner.replan_every_ticks
         self.grown_tick = tick
-        self.planner.set_map(self.map.occupied(), self.map.known())
+        self.planner.set_map(self.map.occupied(), self.map.known(), returns)
         self.plan = None
         grown = self.planner.grow(position)
         if not grown:

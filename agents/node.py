@@ -584,7 +584,7 @@ class AgentNode:
         slot = self.slot
         if self.exploring and (slot is None or slot.reached_at_s is None):
             picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in self._records() if r.has(HAS_TARGET)]
-            self.nav.replan(self.tick, self.position, None, (self.t_s, picks))
+            self.nav.replan(self.tick, self.position, None, (self.t_s, picks), self.obstacles)
             target = self.nav.target
             if target is None:
                 self.frontier = None
@@ -598,7 +598,8 @@ class AgentNode:
             # it). Growing it every 10 ticks on every follower
             # cost 11-25 ms each time (measured; most of a follower's real-time budget).
             return
-        self.nav.replan(self.tick, self.position, (goal.x_m, goal.y_m) if goal is not None else None)
+        self.nav.replan(self.tick, self.position, (goal.x_m, goal.y_m) if goal is not None else None,
+                        returns=self.obstacles)
 
     def _check_progress(self) -> None:
         """A leader whose path cost has not fallen by ``agent.stall_m`` in ``agent.stall_s`` is stalled.

@@ -38,6 +38,9 @@ class PlannerParams:
     near_cost: float = 3.0
     unknown_cost: float = 1.0
     """Cost factor of an unknown cell (1: as free, the FAR planner's attemptable space)."""
+    scan_gap_m: float = 0.08
+    """Cells whose centre is closer than ``radius_m`` + this to one of the robot's own scan
+    returns are blocked too (the step guard's wall gap, at the returns' own precision)."""
 
 
 @njit(cache=True, nogil=True)
@@ -119,8 +122,16 @@ class GridPlanner:
         self.field: FloatArray | None = None
         self._origin: tuple[int, int] | None = None
 
-    def set_map(self, occupied: BoolArray, known: BoolArray) -> None:
-        """New map reading: (rows, cols) occupied and known (free or occupied) cells."""
+    def set_map(self, occupied: BoolArray, known: BoolArray, returns: FloatArray | None = None) -> None:
+        """New map reading: (rows, cols) occupied and known (free or occupied) cells.
+
+        ``returns`` (M, 2) [m; world]: the robot's own latest scan returns. The map's distances
+        are cell centre to cell centre, so a cell two cells from an occupied one may lie 0.3 m
+        from the return in it: the planner took 0.7 m gaps between clutter that the step guard
+        (``radius_m`` + wall gap to every return) never lets the robot through, and the team
+        stood at one for 10 minutes (measured, Willow Garage map). Near the returns the band
+        is therefore measured from the returns themselves.
+        """
         p = self.params
         s = self.spec.cell_m
         if occupied.any():
@@ -129,6 +140,8 @@ class GridPlanner:
             gap = np.full(occupied.shape, np.inf)
         reach = p.radius_m + p.clearance_m
         self.blocked = gap < reach
+        if returns is not None and returns.shape[0]:
+            self.blocked |= scan_band(self.spec, returns, p.radius_m + p.scan_gap_m)
         near = np.clip(1.0 - (gap - reach) / max(p.comfort_m, 1e-9), 0.0, 1.0)
         cost = 1.0 + p.near_cost * near
         self.cost = np.where(known, cost, cost * p.unknown_cost)
@@ -207,6 +220,22 @@ class GridPlanner:
         if not inside.all():
             return False
         return not bool(self.blocked[cells[:, 0], cells[:, 1]].any())
+
+
+def scan_band(spec: GridSpec, returns: FloatArray, reach_m: float) -> BoolArray:
+    """(rows, cols) cells whose centre lies closer than ``reach_m`` to any of ``returns`` (M, 2) [m; world]."""
+    out: BoolArray = np.zeros((spec.rows, spec.cols), dtype=bool)
+    pts = np.asarray(returns, dtype=float).reshape(-1, 2)
+    if pts.shape[0] == 0 or reach_m <= 0.0:
+        return out
+    k = math.ceil(reach_m / spec.cell_m) + 1
+    dr, dc = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij")
+    offsets = np.column_stack((dr.ravel(), dc.ravel()))
+    cells = (spec.cell_of(pts)[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+    near = np.hypot(*(spec.centre_of(cells) - np.repeat(pts, offsets.shape[0], axis=0)).T) < reach_m
+    cells = cells[near & spec.inside(cells)]
+    out[cells[:, 0], cells[:, 1]] = True
+    return out
 
 
 def waypoint(planner: GridPlanner, position: FloatArray, plan: Plan, lookahead_m: float,

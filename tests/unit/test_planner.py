@@ -6,7 +6,7 @@ import pytest
 
 from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
 from realm_swarm.mapping import GridSpec
-from realm_swarm.planner import GridPlanner, PlannerParams, waypoint
+from realm_swarm.planner import GridPlanner, PlannerParams, scan_band, waypoint
 from realm_swarm.team import HAS_TARGET, HOLDING, LEADS, Record, TeamTable, elect, parse_records
 
 SPEC = GridSpec(0.0, 0.0, 0.2, 64, 64)  # 12.8 x 12.8 m
@@ -169,3 +169,46 @@ def test_frontier_slivers_behind_a_corner_carry_no_gain():
     worth = frontiers(SPEC, mask, dist, min_cells=4, known=known, min_gain_cells=24)
     assert len(everything) == 2 and len(worth) == 1
     assert worth[0].x_m > 7.0 and worth[0].y_m > 7.0
+
+
+def _post_gap(width_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A wall at x = 6.05 m across the grid, open for ``width_m`` about y = 6.3 m: map and scan returns."""
+    ys = np.concatenate((np.arange(0.05, 6.3 - width_m / 2, 0.02), np.arange(6.3 + width_m / 2, 12.75, 0.02)))
+    returns = np.column_stack((np.full(ys.size, 6.05), ys))
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    cells = SPEC.cell_of(returns)
+    occ[cells[:, 0], cells[:, 1]] = True
+    return occ, returns
+
+
+def test_a_gap_the_step_guard_refuses_is_blocked_when_the_scan_sees_its_sides():
+    # 0.7 m between the returns: the map (0.2 m cells) leaves a free cell 0.4 m from the occupied
+    # ones on both sides, but the returns are 0.35 m from it, under radius + wall gap (0.38 m).
+    occ, returns = _post_gap(0.7)
+    start, goal = np.array([3.0, 6.3]), np.array([9.0, 6.3])
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, np.ones_like(occ))
+    assert g.grow(start) and g.path_to(goal, 0.3) is not None  # the map alone lets it through
+    g.set_map(occ, np.ones_like(occ), returns)
+    assert g.grow(start)
+    assert g.path_to(goal, 0.3) is None
+    # A 1 m door (the office's) stays open: its middle is 0.5 m from either jamb.
+    occ, returns = _post_gap(1.0)
+    g.set_map(occ, np.ones_like(occ), returns)
+    assert g.grow(start)
+    plan = g.path_to(goal, 0.3)
+    assert plan is not None
+    assert np.min(np.linalg.norm(plan.points[:, None, :] - returns[None, :, :], axis=2)) >= P.radius_m + P.scan_gap_m
+
+
+def test_scan_band_matches_a_loop_over_cells():
+    rng = np.random.default_rng(3)
+    returns = rng.uniform(0.5, 12.0, size=(30, 2))
+    band = scan_band(SPEC, returns, 0.38)
+    ref = np.zeros_like(band)
+    for r in range(SPEC.rows):
+        for c in range(SPEC.cols):
+            x, y = SPEC.centre_of(np.array([[r, c]]))[0]
+            ref[r, c] = any(math.hypot(x - px, y - py) < 0.38 for px, py in returns)
+    assert np.array_equal(band, ref)
+    assert not scan_band(SPEC, np.zeros((0, 2)), 0.38).any()
