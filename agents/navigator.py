@@ -59,17 +59,21 @@ class Navigator:
         return tick >= self.next_replan
 
     def replan(self, tick: int, position: FloatArray, goal: tuple[float, float] | None,
-               explore: tuple[float, list[Pick]] | None = None, returns: FloatArray | None = None) -> None:
+               explore: tuple[float, list[Pick]] | None = None, returns: FloatArray | None = None,
+               teammates: FloatArray | None = None) -> None:
         """Re-read the map and grow the cost field from ``position``; path to ``goal`` if any.
 
         ``explore`` = (now [s], the team's picks): without a goal, re-pick the frontier
         target first and plan to it. ``returns`` (M, 2) [m; world]: the own latest scan
-        returns, whose surroundings are blocked at their own precision (``GridPlanner.set_map``).
+        returns, whose surroundings are blocked at their own precision (``GridPlanner.set_map``);
+        ``teammates`` (K, 2) [m; world]: the neighbours' positions, dear to pass (picking a
+        frontier only: the cost then says which robot is in front).
         """
         start = time.perf_counter()
         self.next_replan = tick + self.cfg.planner.replan_every_ticks
         self.grown_tick = tick
-        self.planner.set_map(self.map.occupied(), self.map.known(), returns)
+        self.planner.set_map(self.map.occupied(), self.map.known(), returns,
+                             teammates if explore is not None else None)
         self.plan = None
         grown = self.planner.grow(position)
         if not grown:

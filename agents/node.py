@@ -584,7 +584,8 @@ class AgentNode:
         slot = self.slot
         if self.exploring and (slot is None or slot.reached_at_s is None):
             picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in self._records() if r.has(HAS_TARGET)]
-            self.nav.replan(self.tick, self.position, None, (self.t_s, picks), self.obstacles)
+            mates = np.array([[q.state.x_m, q.state.y_m] for q in self.fresh_peers().values()]).reshape(-1, 2)
+            self.nav.replan(self.tick, self.position, None, (self.t_s, picks), self.obstacles, mates)
             target = self.nav.target
             if target is None:
                 self.frontier = None

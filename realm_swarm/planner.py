@@ -41,6 +41,11 @@ class PlannerParams:
     scan_gap_m: float = 0.08
     """Cells whose centre is closer than ``radius_m`` + this to one of the robot's own scan
     returns are blocked too (the step guard's wall gap, at the returns' own precision)."""
+    teammate_reach_m: float = 0.8
+    """Cells whose centre is within this of a teammate's position [m] cost ``teammate_cost`` more."""
+    teammate_cost: float = 20.0
+    """Extra cost factor of a cell next to a teammate: going round one in the open costs little,
+    passing one in a corridor (where robots cannot pass) costs as much as ~16 m of free way."""
 
 
 @njit(cache=True, nogil=True)
@@ -122,7 +127,8 @@ class GridPlanner:
         self.field: FloatArray | None = None
         self._origin: tuple[int, int] | None = None
 
-    def set_map(self, occupied: BoolArray, known: BoolArray, returns: FloatArray | None = None) -> None:
+    def set_map(self, occupied: BoolArray, known: BoolArray, returns: FloatArray | None = None,
+                teammates: FloatArray | None = None) -> None:
         """New map reading: (rows, cols) occupied and known (free or occupied) cells.
 
         ``returns`` (M, 2) [m; world]: the robot's own latest scan returns. The map's distances
@@ -130,7 +136,8 @@ class GridPlanner:
         from the return in it: the planner took 0.7 m gaps between clutter that the step guard
         (``radius_m`` + wall gap to every return) never lets the robot through, and the team
         stood at one for 10 minutes (measured, Willow Garage map). Near the returns the band
-        is therefore measured from the returns themselves.
+        is therefore measured from the returns themselves. ``teammates`` (K, 2) [m; world]: the
+        neighbours' positions, whose cells cost more (``teammate_cost``).
         """
         p = self.params
         s = self.spec.cell_m
@@ -145,6 +152,8 @@ class GridPlanner:
         near = np.clip(1.0 - (gap - reach) / max(p.comfort_m, 1e-9), 0.0, 1.0)
         cost = 1.0 + p.near_cost * near
         self.cost = np.where(known, cost, cost * p.unknown_cost)
+        if teammates is not None and teammates.shape[0]:
+            self.cost = self.cost + p.teammate_cost * scan_band(self.spec, teammates, p.teammate_reach_m)
         self.field = None
         self._origin = None
 

@@ -212,3 +212,28 @@ def test_scan_band_matches_a_loop_over_cells():
             ref[r, c] = any(math.hypot(x - px, y - py) < 0.38 for px, py in returns)
     assert np.array_equal(band, ref)
     assert not scan_band(SPEC, np.zeros((0, 2)), 0.38).any()
+
+
+def test_a_frontier_past_a_teammate_in_a_corridor_costs_more_than_one_behind():
+    # A 1 m corridor along y = 6.3 m (walls at y = 5.7 and 6.9); a teammate 2 m ahead at x = 6.
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    occ[SPEC.cell_of(np.array([[0.0, 5.7]]))[0, 0], :] = True
+    occ[SPEC.cell_of(np.array([[0.0, 6.9]]))[0, 0], :] = True
+    start, ahead, behind = np.array([4.0, 6.3]), np.array([9.0, 6.3]), np.array([0.5, 6.3])
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, np.ones_like(occ))
+    g.grow(start)
+    free_ahead, free_behind = g.path_to(ahead, 0.3), g.path_to(behind, 0.3)
+    assert free_ahead is not None and free_behind is not None
+    assert free_ahead.length_m > free_behind.length_m  # 5 m against 3.5 m
+    g.set_map(occ, np.ones_like(occ), teammates=np.array([[6.0, 6.3]]))
+    g.grow(start)
+    past, back = g.path_to(ahead, 0.3), g.path_to(behind, 0.3)
+    assert past is not None and back is not None  # still reachable: the cost only weighs
+    assert past.length_m > free_ahead.length_m + 10.0
+    assert back.length_m == pytest.approx(free_behind.length_m)
+    # In the open the way goes round the teammate for little more.
+    g.set_map(np.zeros_like(occ), np.ones_like(occ), teammates=np.array([[6.0, 6.3]]))
+    g.grow(start)
+    round_it = g.path_to(ahead, 0.3)
+    assert round_it is not None and round_it.length_m < 5.0 + 1.5
