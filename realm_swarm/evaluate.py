@@ -9,6 +9,7 @@ A suite is a TOML file::
     name = "office"
     config = "../demo.toml"           # relative to the suite file
     set = ["robots.count=4"]          # optional overrides
+    ticks = 24000                     # optional: this scenario's own cap (a big world needs longer)
 
     [[variant]]
     name = "realm"
@@ -53,6 +54,8 @@ class Scenario:
     name: str
     config: Path
     overrides: tuple[str, ...]
+    ticks: int | None = None
+    """This scenario's cap per run; None: the suite's ``ticks``."""
 
 
 @dataclass(frozen=True)
@@ -100,9 +103,14 @@ def load_suite(path: Path) -> Suite:
                 raise SuiteError(f"{path}: [[{key}]] {item['name']}: 'set' must be a list of strings")
         return items
 
+    scenario_items = entries("scenario", {"name", "config", "set", "ticks"})
+    for item in scenario_items:
+        cap = item.get("ticks")
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+            raise SuiteError(f"{path}: scenario {item['name']}: ticks must be a positive integer, got {cap!r}")
     scenarios = tuple(
-        Scenario(str(s["name"]), (path.parent / str(s["config"])).resolve(), tuple(s.get("set", [])))
-        for s in entries("scenario", {"name", "config", "set"})
+        Scenario(str(s["name"]), (path.parent / str(s["config"])).resolve(), tuple(s.get("set", [])), s.get("ticks"))
+        for s in scenario_items
     )
     for s in scenarios:
         if not s.config.is_file():
@@ -206,7 +214,7 @@ def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] |
             overrides = [*scenario.overrides, *variant.overrides]
             progress = Progress(f"[{done + 1}/{total}] {scenario.name}/{variant.name}/seed{seed}") if show else None
             try:
-                summary = run_one(scenario.config, overrides, seed, suite.ticks, progress)
+                summary = run_one(scenario.config, overrides, seed, scenario.ticks or suite.ticks, progress)
                 summary["status"] = "completed"
             except (ConfigError, ValueError, OSError) as exc:
                 summary = {"status": "failed", "error": str(exc)}

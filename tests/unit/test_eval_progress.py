@@ -1,3 +1,4 @@
+import json
 from pathlib import Path
 
 import pytest
@@ -55,3 +56,18 @@ def test_times_are_compared_with_the_baseline_of_the_same_seed():
     table = {r["variant"]: r for r in aggregate(rows, "free")}
     assert table["realm"]["time_vs_alone_max"] == 3.0
     assert table["free"]["time_vs_alone_max"] == 1.0
+
+
+def test_a_scenario_may_cap_its_runs_itself(tmp_path):
+    """A big world needs a longer cap than the suite's (the large world is not explored in 900 s)."""
+    suite = _suite(tmp_path, "")
+    text = suite.read_text().replace('config = "s.toml"\n', 'config = "s.toml"\nticks = 3\n')
+    suite.write_text(text)
+    assert load_suite(suite).scenarios[0].ticks == 3
+    table = run_suite(suite, tmp_path / "out", only="realm", show=False)
+    assert [r["variant"] for r in table] == ["alone", "realm"]
+    summary = json.loads((tmp_path / "out" / "tiny" / "realm" / "seed1" / "summary.json").read_text())
+    assert summary["ticks"] == 3
+    suite.write_text(text.replace("ticks = 3\n", "ticks = 0\n"))
+    with pytest.raises(SuiteError, match="scenario tiny: ticks must be a positive integer"):
+        load_suite(suite)
