@@ -148,12 +148,12 @@ class GridPlanner:
         reach = p.radius_m + p.clearance_m
         self.blocked = gap < reach
         if returns is not None and returns.shape[0]:
-            self.blocked |= scan_band(self.spec, returns, p.radius_m + p.scan_gap_m)
+            self.blocked |= cells_near(self.spec, returns, p.radius_m + p.scan_gap_m)
         near = np.clip(1.0 - (gap - reach) / max(p.comfort_m, 1e-9), 0.0, 1.0)
         cost = 1.0 + p.near_cost * near
         self.cost = np.where(known, cost, cost * p.unknown_cost)
         if teammates is not None and teammates.shape[0]:
-            self.cost = self.cost + p.teammate_cost * scan_band(self.spec, teammates, p.teammate_reach_m)
+            self.cost = self.cost + p.teammate_cost * cells_near(self.spec, teammates, p.teammate_reach_m)
         self.field = None
         self._origin = None
 
@@ -231,10 +231,10 @@ class GridPlanner:
         return not bool(self.blocked[cells[:, 0], cells[:, 1]].any())
 
 
-def scan_band(spec: GridSpec, returns: FloatArray, reach_m: float) -> BoolArray:
-    """(rows, cols) cells whose centre lies closer than ``reach_m`` to any of ``returns`` (M, 2) [m; world]."""
+def cells_near(spec: GridSpec, points: FloatArray, reach_m: float) -> BoolArray:
+    """(rows, cols) cells whose centre lies closer than ``reach_m`` to any of ``points`` (M, 2) [m; world]."""
     out: BoolArray = np.zeros((spec.rows, spec.cols), dtype=bool)
-    pts = np.asarray(returns, dtype=float).reshape(-1, 2)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
     if pts.shape[0] == 0 or reach_m <= 0.0:
         return out
     k = math.ceil(reach_m / spec.cell_m) + 1

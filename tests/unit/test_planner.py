@@ -6,7 +6,7 @@ import pytest
 
 from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
 from realm_swarm.mapping import GridSpec
-from realm_swarm.planner import GridPlanner, PlannerParams, scan_band, waypoint
+from realm_swarm.planner import GridPlanner, PlannerParams, cells_near, waypoint
 from realm_swarm.team import HAS_TARGET, HOLDING, LEADS, Record, TeamTable, elect, parse_records
 
 SPEC = GridSpec(0.0, 0.0, 0.2, 64, 64)  # 12.8 x 12.8 m
@@ -201,17 +201,17 @@ def test_a_gap_the_step_guard_refuses_is_blocked_when_the_scan_sees_its_sides():
     assert np.min(np.linalg.norm(plan.points[:, None, :] - returns[None, :, :], axis=2)) >= P.radius_m + P.scan_gap_m
 
 
-def test_scan_band_matches_a_loop_over_cells():
+def test_cells_near_matches_a_loop_over_cells():
     rng = np.random.default_rng(3)
     returns = rng.uniform(0.5, 12.0, size=(30, 2))
-    band = scan_band(SPEC, returns, 0.38)
+    band = cells_near(SPEC, returns, 0.38)
     ref = np.zeros_like(band)
     for r in range(SPEC.rows):
         for c in range(SPEC.cols):
             x, y = SPEC.centre_of(np.array([[r, c]]))[0]
             ref[r, c] = any(math.hypot(x - px, y - py) < 0.38 for px, py in returns)
     assert np.array_equal(band, ref)
-    assert not scan_band(SPEC, np.zeros((0, 2)), 0.38).any()
+    assert not cells_near(SPEC, np.zeros((0, 2)), 0.38).any()
 
 
 def test_a_frontier_past_a_teammate_in_a_corridor_costs_more_than_one_behind():
