@@ -137,7 +137,7 @@ class Navigator:
         mask = frontier_mask(self.map.free(), self.map.known(), self.planner.blocked)
         dist = self.planner.field * self.map.spec.cell_m
         options = [f for f in frontiers(self.map.spec, mask, dist, e.min_frontier_cells, self.map.known(),
-                                        e.min_gain_cells)
+                                        e.min_gain_cells, e.min_depth_m)
                    if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y, until in self.visited if t_s < until)]
         keep = (self.target.x_m, self.target.y_m) if self.target is not None else None
         self.target = choose(self.robot_id, options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m, keep)

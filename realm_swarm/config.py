@@ -360,6 +360,9 @@ class ExploreConfig:
     min_gain_cells: int = 24
     """...and so are clusters with fewer unknown cells than this in a 9 x 9 window round any of their
     cells (slivers behind wall corners that no pose sees into)."""
+    min_depth_m: float = 0.5
+    """...and so are clusters whose unknown space in that window lies nowhere farther than this
+    [m] from a known cell (the inside of a shelf, whose faces grazing beams read as free)."""
     separation_m: float = 3.0
     """A target this close to another robot's cheaper pick is taken."""
     gain_per_m: float = 0.5
@@ -376,6 +379,7 @@ class ExploreConfig:
             raise ConfigError(f"explore.min_frontier_cells: must be in [1, 10000], got {self.min_frontier_cells}")
         if not 0 <= self.min_gain_cells <= 81:
             raise ConfigError(f"explore.min_gain_cells: must be in [0, 81], got {self.min_gain_cells}")
+        _positive("explore.min_depth_m", self.min_depth_m, allow_zero=True)
         _positive("explore.separation_m", self.separation_m, allow_zero=True)
         _positive("explore.gain_per_m", self.gain_per_m, allow_zero=True)
         _positive("explore.gain_cap_m", self.gain_cap_m)

@@ -57,7 +57,7 @@ GAIN_WINDOW = 9
 
 
 def frontiers(spec: GridSpec, mask: BoolArray, distance_m: FloatArray, min_cells: int,
-              known: BoolArray | None = None, min_gain_cells: int = 0) -> list[Frontier]:
+              known: BoolArray | None = None, min_gain_cells: int = 0, min_depth_m: float = 0.0) -> list[Frontier]:
     """Clusters of ``mask`` with at least ``min_cells`` cells and a reachable cell.
 
     ``distance_m`` (rows, cols) is the path cost from the robot (inf: unreachable). A
@@ -65,7 +65,10 @@ def frontiers(spec: GridSpec, mask: BoolArray, distance_m: FloatArray, min_cells
     a cluster counts only if one of its cells has at least ``min_gain_cells`` unknown cells
     in the ``GAIN_WINDOW`` square around it: slivers of unknown behind a wall corner that
     no pose can see into (measured: a score of them kept an explored office "unfinished")
-    are not worth a trip.
+    are not worth a trip. Nor, with ``min_depth_m``, is unknown space nowhere in that window
+    farther than ``min_depth_m`` from a known cell: the inside of a 1 m shelf whose faces
+    grazing beams have cleared (the face cells read free, the inside is never seen; measured:
+    12 such frontiers kept the explored large world "exploring" for 10 minutes at 99%).
     """
     labels, count = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
     if count == 0:
@@ -73,6 +76,10 @@ def frontiers(spec: GridSpec, mask: BoolArray, distance_m: FloatArray, min_cells
     gain = None
     if known is not None and min_gain_cells > 0:
         gain = ndimage.uniform_filter((~known).astype(np.float64), size=GAIN_WINDOW, mode="constant") * GAIN_WINDOW**2
+    depth = None
+    if known is not None and min_depth_m > 0 and not known.all():
+        inside = np.asarray(ndimage.distance_transform_edt(~known), dtype=np.float64) * spec.cell_m
+        depth = ndimage.maximum_filter(inside, size=GAIN_WINDOW, mode="constant")
     out = []
     objects = ndimage.find_objects(labels)
     for k, sl in enumerate(objects, start=1):
@@ -83,6 +90,8 @@ def frontiers(spec: GridSpec, mask: BoolArray, distance_m: FloatArray, min_cells
         if cells.shape[0] < min_cells:
             continue
         if gain is not None and gain[cells[:, 0], cells[:, 1]].max() < min_gain_cells - 1e-6:
+            continue
+        if depth is not None and depth[cells[:, 0], cells[:, 1]].max() < min_depth_m - 1e-9:
             continue
         d = distance_m[cells[:, 0], cells[:, 1]]
         ok = np.isfinite(d)

@@ -237,3 +237,21 @@ def test_a_frontier_past_a_teammate_in_a_corridor_costs_more_than_one_behind():
     g.grow(start)
     round_it = g.path_to(ahead, 0.3)
     assert round_it is not None and round_it.length_m < 5.0 + 1.5
+
+
+def test_the_never_seen_inside_of_a_shelf_is_no_frontier_but_an_unseen_room_is():
+    # A 1 m x 8 m shelf whose lower face grazing beams have read as free: four rows of unknown
+    # inside (0.8 m) behind free cells, more than min_gain_cells in the window, never visible.
+    known = np.ones((SPEC.rows, SPEC.cols), bool)
+    free = known.copy()
+    free[20, 10:50] = False  # upper face: occupied
+    known[16:20, 10:50] = False  # inside: unknown
+    free[16:20, 10:50] = False
+    known[48:, 48:] = False  # an unseen room
+    free[48:, 48:] = False
+    mask = frontier_mask(free, known, np.zeros_like(known))
+    dist = np.zeros(known.shape)
+    both = frontiers(SPEC, mask, dist, min_cells=4, known=known, min_gain_cells=24)
+    assert len(both) == 2
+    room = frontiers(SPEC, mask, dist, min_cells=4, known=known, min_gain_cells=24, min_depth_m=0.5)
+    assert len(room) == 1 and room[0].x_m > 9.0 and room[0].y_m > 9.0
