@@ -6,7 +6,7 @@ import pytest
 
 from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
 from realm_swarm.mapping import GridSpec
-from realm_swarm.planner import GridPlanner, PlannerParams, waypoint
+from realm_swarm.planner import GridPlanner, PlannerParams, cells_near, waypoint
 from realm_swarm.team import HAS_TARGET, HOLDING, LEADS, Record, TeamTable, elect, parse_records
 
 SPEC = GridSpec(0.0, 0.0, 0.2, 64, 64)  # 12.8 x 12.8 m
@@ -169,3 +169,89 @@ def test_frontier_slivers_behind_a_corner_carry_no_gain():
     worth = frontiers(SPEC, mask, dist, min_cells=4, known=known, min_gain_cells=24)
     assert len(everything) == 2 and len(worth) == 1
     assert worth[0].x_m > 7.0 and worth[0].y_m > 7.0
+
+
+def _post_gap(width_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A wall at x = 6.05 m across the grid, open for ``width_m`` about y = 6.3 m: map and scan returns."""
+    ys = np.concatenate((np.arange(0.05, 6.3 - width_m / 2, 0.02), np.arange(6.3 + width_m / 2, 12.75, 0.02)))
+    returns = np.column_stack((np.full(ys.size, 6.05), ys))
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    cells = SPEC.cell_of(returns)
+    occ[cells[:, 0], cells[:, 1]] = True
+    return occ, returns
+
+
+def test_a_gap_the_step_guard_refuses_is_blocked_when_the_scan_sees_its_sides():
+    # 0.7 m between the returns: the map (0.2 m cells) leaves a free cell 0.4 m from the occupied
+    # ones on both sides, but the returns are 0.35 m from it, under radius + wall gap (0.38 m).
+    occ, returns = _post_gap(0.7)
+    start, goal = np.array([3.0, 6.3]), np.array([9.0, 6.3])
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, np.ones_like(occ))
+    assert g.grow(start) and g.path_to(goal, 0.3) is not None  # the map alone lets it through
+    g.set_map(occ, np.ones_like(occ), returns)
+    assert g.grow(start)
+    assert g.path_to(goal, 0.3) is None
+    # A 1 m door (the office's) stays open: its middle is 0.5 m from either jamb.
+    occ, returns = _post_gap(1.0)
+    g.set_map(occ, np.ones_like(occ), returns)
+    assert g.grow(start)
+    plan = g.path_to(goal, 0.3)
+    assert plan is not None
+    assert np.min(np.linalg.norm(plan.points[:, None, :] - returns[None, :, :], axis=2)) >= P.radius_m + P.scan_gap_m
+
+
+def test_cells_near_matches_a_loop_over_cells():
+    rng = np.random.default_rng(3)
+    returns = rng.uniform(0.5, 12.0, size=(30, 2))
+    band = cells_near(SPEC, returns, 0.38)
+    ref = np.zeros_like(band)
+    for r in range(SPEC.rows):
+        for c in range(SPEC.cols):
+            x, y = SPEC.centre_of(np.array([[r, c]]))[0]
+            ref[r, c] = any(math.hypot(x - px, y - py) < 0.38 for px, py in returns)
+    assert np.array_equal(band, ref)
+    assert not cells_near(SPEC, np.zeros((0, 2)), 0.38).any()
+
+
+def test_a_frontier_past_a_teammate_in_a_corridor_costs_more_than_one_behind():
+    # A 1 m corridor along y = 6.3 m (walls at y = 5.7 and 6.9); a teammate 2 m ahead at x = 6.
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    occ[SPEC.cell_of(np.array([[0.0, 5.7]]))[0, 0], :] = True
+    occ[SPEC.cell_of(np.array([[0.0, 6.9]]))[0, 0], :] = True
+    start, ahead, behind = np.array([4.0, 6.3]), np.array([9.0, 6.3]), np.array([0.5, 6.3])
+    g = GridPlanner(SPEC, P)
+    g.set_map(occ, np.ones_like(occ))
+    g.grow(start)
+    free_ahead, free_behind = g.path_to(ahead, 0.3), g.path_to(behind, 0.3)
+    assert free_ahead is not None and free_behind is not None
+    assert free_ahead.length_m > free_behind.length_m  # 5 m against 3.5 m
+    g.set_map(occ, np.ones_like(occ), teammates=np.array([[6.0, 6.3]]))
+    g.grow(start)
+    past, back = g.path_to(ahead, 0.3), g.path_to(behind, 0.3)
+    assert past is not None and back is not None  # still reachable: the cost only weighs
+    assert past.length_m > free_ahead.length_m + 10.0
+    assert back.length_m == pytest.approx(free_behind.length_m)
+    # In the open the way goes round the teammate for little more.
+    g.set_map(np.zeros_like(occ), np.ones_like(occ), teammates=np.array([[6.0, 6.3]]))
+    g.grow(start)
+    round_it = g.path_to(ahead, 0.3)
+    assert round_it is not None and round_it.length_m < 5.0 + 1.5
+
+
+def test_the_never_seen_inside_of_a_shelf_is_no_frontier_but_an_unseen_room_is():
+    # A 1 m x 8 m shelf whose lower face grazing beams have read as free: four rows of unknown
+    # inside (0.8 m) behind free cells, more than min_gain_cells in the window, never visible.
+    known = np.ones((SPEC.rows, SPEC.cols), bool)
+    free = known.copy()
+    free[20, 10:50] = False  # upper face: occupied
+    known[16:20, 10:50] = False  # inside: unknown
+    free[16:20, 10:50] = False
+    known[48:, 48:] = False  # an unseen room
+    free[48:, 48:] = False
+    mask = frontier_mask(free, known, np.zeros_like(known))
+    dist = np.zeros(known.shape)
+    both = frontiers(SPEC, mask, dist, min_cells=4, known=known, min_gain_cells=24)
+    assert len(both) == 2
+    room = frontiers(SPEC, mask, dist, min_cells=4, known=known, min_gain_cells=24, min_depth_m=0.5)
+    assert len(room) == 1 and room[0].x_m > 9.0 and room[0].y_m > 9.0
