@@ -399,7 +399,7 @@ class AgentRunner:
         per_tick = ", ".join(f"{t} {n / ticks:.2f}" for t, n in sorted(by_topic.items()))
         subs = f"; peer subscription changes {self.peer_subs.changes}" if self.peer_subs is not None else ""
         return (f"robot {self.me}: {ticks} ticks, received per tick: {per_tick}{subs}; radio {self.node.radio.stats}; "
-                f"goals refused as replayed {self.node.goal_replays}")
+                f"replayed goals {self.node.goal_replays}")
 
     def run(self, stop: threading.Event) -> None:
         """Until ``stop``: tick whenever a new scan (with its odometry) has arrived."""
