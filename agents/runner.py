@@ -39,6 +39,12 @@ log = logging.getLogger("realm.agent")
 
 WAIT_S = 0.5
 """Longest wait [s, wall] for the neighbours' part of one exchange."""
+LOCKSTEP_WAIT = 0.75
+"""In lockstep over lossless links, where a missing message is only late, the wait is this part
+of ``run.lockstep_timeout_s`` (the sim's own wait for the tick's answers) instead: on 2 loaded
+cores a neighbour's estimator round took over 0.5 s, the round went on without it and the
+distributed run left the centralized one (0.86 m by tick 12, a CI run). A neighbour that leaves
+(liveliness) ends the wait at once."""
 REAL_TIME_BUDGET = 0.7
 """Real time, sync exchange: every wait of a tick ends this many control periods after its scan
 arrived, so a late neighbour costs that tick's exactness, never the next tick."""
@@ -250,7 +256,10 @@ class AgentRunner:
         return peers & set(self.node.fresh_peers())
 
     def _wait(self, done: Callable[[], bool], stop: threading.Event) -> bool:
-        deadline = min(time.monotonic() + WAIT_S, self._tick_deadline)
+        lockstep = self.cfg.run.lockstep or self.sim_lockstep
+        lossless = not self.cfg.radio.filter or self.node.radio.lossless()
+        wait = max(WAIT_S, LOCKSTEP_WAIT * self.cfg.run.lockstep_timeout_s) if lockstep and lossless else WAIT_S
+        deadline = min(time.monotonic() + wait, self._tick_deadline)
         while not done():
             left = deadline - time.monotonic()
             if left <= 0 or stop.is_set():
@@ -259,7 +268,7 @@ class AgentRunner:
         return True
 
     def _have_round(self, index: int, peers: set[int]) -> bool:
-        return all((j, index) in self.pending.est for j in peers)
+        return all((j, index) in self.pending.est or j not in self.node.alive for j in peers)
 
     def tick(self, stop: threading.Event) -> None:
         """Run one control tick on the latest scan (the configured exchange)."""
@@ -321,7 +330,8 @@ class AgentRunner:
         silent: set[int] = set()
         expected = self._expected_peers()
         self._wait(lambda: all(
-            j in self.pending.states and self.pending.states[j].tick >= tick for j in expected
+            (j in self.pending.states and self.pending.states[j].tick >= tick) or j not in self.node.alive
+            for j in expected
         ), stop)
         silent |= {j for j in expected if j not in self.pending.states or self.pending.states[j].tick < tick}
         busy = time.perf_counter()

@@ -61,6 +61,10 @@ class RadioFilter(Generic[T]):
         """Whether ``peer`` is currently linked to this robot."""
         return self._links is not None and peer in self._links
 
+    def lossless(self) -> bool:
+        """Whether no current link drops messages (a missing message then is only late)."""
+        return self._links is None or all(params[0] <= 0.0 for params in self._links.values())
+
     def delays(self, peer: int) -> bool:
         """Whether the link to ``peer`` delays messages (then use ``offer``/``release``, not ``admit``)."""
         params = self._links.get(peer) if self._links is not None else None

@@ -202,3 +202,11 @@ def test_filters_do_not_share_state() -> None:
     a.update(_links(Link(1, SELF)))
     a.offer(1, "x", 0.0)
     assert not b.linked(1) and b.release(1.0) == [] and b.stats == RadioStats()
+
+
+def test_lossless_only_while_no_link_of_this_robot_drops_messages() -> None:
+    # (Lockstep waits for a late neighbour over lossless links: a missing message is only late.)
+    assert _radio().lossless()
+    assert _radio(links=_links(Link(1, SELF), Link(SELF, 5, delay_s=0.05))).lossless()
+    assert not _radio(links=_links(Link(1, SELF), Link(SELF, 5, loss=0.2))).lossless()
+    assert _radio(links=_links(Link(1, SELF), Link(3, 4, loss=0.2))).lossless()  # 3-4 is not mine
