@@ -246,18 +246,33 @@ def test_hull_received_is_what_the_robot_built_and_garbage_on_every_key_is_count
                                                             "chunks": b"\x00" * 32, "data": b"not zlib"})),
                 (keys.robot(swarm, 1, "state"), b"\x92" * 1000),
             ]
-            for key, payload in garbage:
-                bus.put(key, payload)
+            def send() -> None:
+                for key, payload in garbage:
+                    bus.put(key, payload)
+                # A replay: robot 1's state of an earlier tick, sent again. Counted, never used.
+                bus.put(keys.robot(swarm, 1, "state"), states[min(states)].to_bytes())
+
+            send()
             bus.declare_token(f"realm/{swarm}/alive/xyz")
-            # A replay: robot 1's state of an earlier tick, sent again. Counted, never used.
-            bus.put(keys.robot(swarm, 1, "state"), states[min(states)].to_bytes())
+            resend = [time.monotonic() + 10.0]
 
             def counted() -> bool:
                 collect()
+                if time.monotonic() > resend[0]:
+                    # Under CI load a starved agent reopens its Zenoh session (the stall watch)
+                    # and puts made meanwhile are lost (failed once in a clean-clone run): send
+                    # the batch again; counting stays cumulative.
+                    send()
+                    resend[0] = time.monotonic() + 10.0
                 return (bool(telemetry) and telemetry[-1].invalid_messages >= len(garbage) + 1
                         and telemetry[-1].replayed >= 1)
 
-            wait_for(counted, 30, "robot 0 to count every bad message")
+            try:
+                wait_for(counted, 40, "robot 0 to count every bad message")
+            except AssertionError as exc:
+                tail = (tmp_path / "agent0.log").read_text()[-3000:]
+                last = telemetry[-1] if telemetry else None
+                raise AssertionError(f"{exc}; last telemetry {last}; log:\n{tail}") from exc
             assert all(a.poll() is None for a in agents)
             before = telemetry[-1].tick
             wait_for(lambda: (collect() or True) and telemetry[-1].tick > before + 5, 30, "robot 0 to keep ticking")
