@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.node import AgentNode
+from agents.node import AgentNode, node_rng
 from realm_swarm.config import Config
 from realm_swarm.connectivity import fiedler
 from realm_swarm.messages import CmdVel, Links, Odom, Scan
@@ -34,12 +34,16 @@ class TickLog:
 class InProcessTeam:
     """Run ``cfg.robots.count`` nodes against a ``Simulator`` in lockstep."""
 
-    def __init__(self, cfg: Config, world: BuiltinWorld, seed: int = 0, centralized: bool = False) -> None:
-        """``centralized``: the controller gets the exact lambda2/v2 of the team's A (the reference)."""
+    def __init__(self, cfg: Config, world: BuiltinWorld, seed: int | None = None, centralized: bool = False) -> None:
+        """``seed``: the nodes' random streams (default ``run.seed``, as the robot processes seed them).
+
+        ``centralized``: the controller gets the exact lambda2/v2 of the team's A (the reference).
+        """
         self.cfg = cfg
         self.centralized = centralized
         self.sim = Simulator(cfg, world, np.random.default_rng(cfg.run.seed))
-        self.nodes = [AgentNode(cfg, i, np.random.default_rng(seed * 7919 + i)) for i in range(cfg.robots.count)]
+        seed = cfg.run.seed if seed is None else seed
+        self.nodes = [AgentNode(cfg, i, node_rng(seed, i)) for i in range(cfg.robots.count)]
         for node in self.nodes:
             node.set_world_box(self.sim.world.bounds)
             rejected = node.queue_scenario_goals()

@@ -722,3 +722,8 @@ class AgentNode:
 def _epoch(alive: set[int]) -> int:
     """Same team, same number, on every robot."""
     return zlib.crc32(",".join(str(i) for i in sorted(alive)).encode())
+
+
+def node_rng(seed: int, robot_id: int) -> np.random.Generator:
+    """Robot ``robot_id``'s random stream under run seed ``seed`` (its process and the in-process team alike)."""
+    return np.random.default_rng(seed * 7919 + robot_id)

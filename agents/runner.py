@@ -25,7 +25,7 @@ import zenoh
 
 from agents import joining
 from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
-from agents.node import AgentNode
+from agents.node import AgentNode, node_rng
 from agents.peer_links import PeerSubscriptions
 from realm_swarm import follow, keys, mapping, planner
 from realm_swarm.config import Config
@@ -45,6 +45,13 @@ of ``run.lockstep_timeout_s`` (the sim's own wait for the tick's answers) instea
 cores a neighbour's estimator round took over 0.5 s, the round went on without it and the
 distributed run left the centralized one (0.86 m by tick 12, a CI run). A neighbour that leaves
 (liveliness) ends the wait at once."""
+PEER_RESEND_S = 0.2
+"""In lockstep over lossless links, a robot that has waited this long [s, wall] (for a neighbour,
+or for the sim's next scan) puts its tick's state and estimator rounds again. A put made before a
+neighbour's subscription to it has reached this robot is lost for good (Zenoh does not queue for
+subscribers not yet known): under load at start-up, when the first links table opens the peer
+subscriptions, a neighbour's first state was missed and the estimate started 7 ticks late (the
+demo's leader stood still, 0.5-0.8 m behind the centralized run). Receivers drop the copies."""
 REAL_TIME_BUDGET = 0.7
 """Real time, sync exchange: every wait of a tick ends this many control periods after its scan
 arrived, so a late neighbour costs that tick's exactness, never the next tick."""
@@ -62,6 +69,8 @@ class _Pending:
     scan: Scan | None = None
     links: Links | None = None
     states: dict[int, State] = field(default_factory=dict)
+    state_bytes: dict[int, tuple[bytes, ...]] = field(default_factory=dict)
+    """Per neighbour: the payloads of its last two states (a resent copy is recognised and dropped)."""
     est: dict[tuple[int, int], Est] = field(default_factory=dict)
 
 
@@ -87,6 +96,13 @@ class AgentRunner:
         """The sim's clock says it runs in lockstep (then waits are not bounded by the tick)."""
         self.queries: queue.SimpleQueue[_Query] = queue.SimpleQueue()
         self._answered: tuple[int, bytes | None, bytes] | None = None
+        self._tick_out: list[tuple[str, bytes]] = []
+        """This tick's state and estimator rounds as sent (resent by ``_resend_due``)."""
+        self._resend_at = math.inf
+        self.resent = 0
+        """Messages put again by ``_resend_due``."""
+        self.copies = 0
+        """Neighbour states received twice (a resend) and dropped."""
         """(tick, cmd_vel, telemetry) last sent: a lockstep resend of that tick's scan gets them again."""
         s = self.swarm
         # The sim's scan carries the odometry of its tick (robot/<id>/odom is not needed here).
@@ -206,6 +222,11 @@ class AgentRunner:
             if state.robot_id != key.robot_id:
                 raise DecodeError(f"state for robot {state.robot_id} on robot {key.robot_id}'s key")
             held = self.pending.states.get(state.robot_id)
+            recent = self.pending.state_bytes.get(state.robot_id, ())
+            if item.payload in recent:
+                self.copies += 1  # a copy put again by a neighbour that waited (PEER_RESEND_S)
+                return
+            self.pending.state_bytes[state.robot_id] = (*recent[-1:], item.payload)
             if held is None or held.tick <= state.tick:  # a jittered radio can deliver out of order
                 self.pending.states[state.robot_id] = state
             self.node.on_state(state)
@@ -255,17 +276,37 @@ class AgentRunner:
             return {j for j in peers if self.node.radio.linked(j)}
         return peers & set(self.node.fresh_peers())
 
-    def _wait(self, done: Callable[[], bool], stop: threading.Event) -> bool:
+    def _lockstep_lossless(self) -> bool:
+        """Lockstep over links that lose nothing: a missing message is late, or was put too early."""
         lockstep = self.cfg.run.lockstep or self.sim_lockstep
-        lossless = not self.cfg.radio.filter or self.node.radio.lossless()
-        wait = max(WAIT_S, LOCKSTEP_WAIT * self.cfg.run.lockstep_timeout_s) if lockstep and lossless else WAIT_S
+        return lockstep and (not self.cfg.radio.filter or self.node.radio.lossless())
+
+    def _wait(self, done: Callable[[], bool], stop: threading.Event) -> bool:
+        wait = max(WAIT_S, LOCKSTEP_WAIT * self.cfg.run.lockstep_timeout_s) if self._lockstep_lossless() else WAIT_S
         deadline = min(time.monotonic() + wait, self._tick_deadline)
         while not done():
             left = deadline - time.monotonic()
             if left <= 0 or stop.is_set():
                 return False
             self.drain(min(left, 0.05))
+            self._resend_due()
         return True
+
+    def _put_exchange(self, topic: keys.RobotTopic, payload: bytes) -> None:
+        """Put one of this tick's exchange messages (state, estimator round), kept for a resend."""
+        key = keys.robot(self.swarm, self.me, topic)
+        self.bus.put(key, payload)
+        self._tick_out.append((key, payload))
+
+    def _resend_due(self) -> None:
+        """Sync exchange in lockstep, lossless: put this tick's messages again every PEER_RESEND_S of waiting."""
+        now = time.monotonic()
+        if now < self._resend_at or not self._tick_out or self.node.pipelined or not self._lockstep_lossless():
+            return
+        for key, payload in self._tick_out:
+            self.bus.put(key, payload)
+        self.resent += len(self._tick_out)
+        self._resend_at = now + PEER_RESEND_S
 
     def _have_round(self, index: int, peers: set[int]) -> bool:
         return all((j, index) in self.pending.est or j not in self.node.alive for j in peers)
@@ -322,9 +363,11 @@ class AgentRunner:
         busy = time.perf_counter()
         self.node.on_odom(odom)
         self.node.on_scan(scan)
+        self._tick_out = []
+        self._resend_at = time.monotonic() + PEER_RESEND_S
         state = self.node.state_msg()
         if state is not None:
-            self.bus.put(keys.robot(self.swarm, self.me, "state"), state.to_bytes())
+            self._put_exchange("state", state.to_bytes())
         compute = time.perf_counter() - busy
         # A peer that misses one exchange of this tick is not waited for again until the next.
         silent: set[int] = set()
@@ -341,7 +384,7 @@ class AgentRunner:
         for r in range(rounds):
             index = tick * rounds + r
             busy = time.perf_counter()
-            self.bus.put(keys.robot(self.swarm, self.me, "est"), self.node.est_msg(index).to_bytes())
+            self._put_exchange("est", self.node.est_msg(index).to_bytes())
             compute += time.perf_counter() - busy
             waiting = self._expected_peers() - silent
             self._wait(partial(self._have_round, index, waiting), stop)
@@ -355,6 +398,8 @@ class AgentRunner:
         cmd, tel = self.node.command()
         self._send_map()
         self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+        # Until the next scan, a neighbour may still be waiting for one of this tick's messages.
+        self._resend_at = time.monotonic() + PEER_RESEND_S
 
     def _send_map(self) -> None:
         delta = self.node.map_msg()
@@ -409,12 +454,14 @@ class AgentRunner:
         per_tick = ", ".join(f"{t} {n / ticks:.2f}" for t, n in sorted(by_topic.items()))
         subs = f"; peer subscription changes {self.peer_subs.changes}" if self.peer_subs is not None else ""
         return (f"robot {self.me}: {ticks} ticks, received per tick: {per_tick}{subs}; radio {self.node.radio.stats}; "
-                f"replayed goals {self.node.goal_replays}")
+                f"replayed goals {self.node.goal_replays}; exchange messages resent {self.resent}, "
+                f"copies dropped {self.copies}")
 
     def run(self, stop: threading.Event) -> None:
         """Until ``stop``: tick whenever a new scan (with its odometry) has arrived."""
         while not stop.is_set():
             self.drain(0.1)
+            self._resend_due()
             scan, odom = self.pending.scan, self.pending.odom
             if scan is not None and odom is not None and odom.tick == scan.tick:
                 if self._answered is not None and scan.tick <= self._answered[0]:
@@ -437,7 +484,7 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
     try:
         from sim_server.sim import load_world
 
-        node = AgentNode(cfg, robot_id, np.random.default_rng(cfg.run.seed * 7919 + robot_id))
+        node = AgentNode(cfg, robot_id, node_rng(cfg.run.seed, robot_id))
         try:
             node.set_world_box(load_world(cfg).world.bounds)
         except (ValueError, OSError) as exc:

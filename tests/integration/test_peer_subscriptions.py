@@ -80,3 +80,51 @@ def test_an_unreachable_peer_is_never_delivered_and_a_new_link_is_heard_from_its
     finally:
         bus.close()
         sim.close()
+
+
+def test_a_state_put_before_the_neighbour_subscribed_is_heard_through_the_lockstep_resend() -> None:
+    """Zenoh drops a put no known subscriber matches; a waiting robot puts its tick's messages again."""
+    port = free_port()
+    cfg = load_config(None, [f'run.swarm="{SWARM}"', "robots.count=2", "mapping.enabled=false",
+                             "planner.enabled=false", 'agent.exchange="sync"', "run.lockstep=true"])
+    sim = Bus(zenoh_config(ZenohConfig(listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)))
+    buses = [Bus(zenoh_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)))
+             for _ in range(2)]
+    try:
+        r0, r1 = (AgentRunner(cfg, AgentNode(cfg, i, np.random.default_rng(i)), buses[i]) for i in range(2))
+        state = VALID["state"]
+        assert isinstance(state, State)
+        payload = dataclasses.replace(state, robot_id=1, tick=1, t_s=0.1, est=None).to_bytes()
+        r1._put_exchange("state", payload)  # robot 0 has no links table yet: not subscribed, the put is lost
+        # The link forms at tick 0 and carries from tick 1 (robot 1's put is a state of tick 1).
+        sim.put(keys.sim(SWARM, "links"), Links(0, 0.0, "range", (), ((0, 1),)).to_bytes())
+        _until(r0, lambda: r0.peer_subs is not None and 1 in r0.peer_subs.peers, "robot 0's subscription to robot 1")
+        sim.put(keys.sim(SWARM, "links"), Links(1, 0.1, "range", (Link(0, 1),)).to_bytes())
+        _until(r0, lambda: r0.pending.links is not None and r0.pending.links.tick == 1, "the tick-1 links")
+        end = time.monotonic() + DEADLINE_S
+        while buses[1].session.declare_publisher(keys.robot(SWARM, 1, "state")).matching_status.matching is False:
+            assert time.monotonic() < end, "robot 0's subscription never reached robot 1"
+            time.sleep(0.01)
+        r0.drain(0.2)
+        assert 1 not in r0.node.peers  # the first put went nowhere
+        resends = 0
+        while 1 not in r0.node.peers:
+            assert time.monotonic() < end, "robot 1's resent state never arrived"
+            r1._resend_at = 0.0  # as after PEER_RESEND_S of waiting
+            r1._resend_due()
+            resends += 1
+            r0.drain(0.05)
+        assert r1.resent == resends and r0.node.peers[1].state.tick == 1
+        r1._resend_at = 0.0
+        r1._resend_due()  # one more copy: recognised and dropped, not counted as a replay
+        _until(r0, lambda: r0.copies >= 1, "the copy")
+        assert r0.node.replayed == 0 and r0.node.invalid_messages == 0
+        # Not in lockstep, or over lossy links, nothing is put again.
+        r1.cfg = load_config(None, [f'run.swarm="{SWARM}"', "robots.count=2", 'agent.exchange="sync"'])
+        r1._resend_at = 0.0
+        r1._resend_due()
+        assert r1.resent == resends + 1
+    finally:
+        for b in buses:
+            b.close()
+        sim.close()
