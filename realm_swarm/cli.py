@@ -42,6 +42,11 @@ def _bench(args: argparse.Namespace) -> int:
 
         print()
         sim_bench.run()
+    if args.only in (None, "explore"):
+        from agents import bench_explore
+
+        print()
+        bench_explore.run()
     return 0
 
 
@@ -276,7 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"realm-swarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="time the math core and the simulator against baselines; print a table")
-    bench.add_argument("--only", choices=("core", "agent", "team", "sim"), help="run one part only")
+    bench.add_argument("--only", choices=("core", "agent", "team", "sim", "explore"),
+                       help="run one part only (explore: the long exploration rows, ~30 min here)")
     bench.set_defaults(func=_bench)
     sim = sub.add_parser("sim", help="run the simulator process (world, lidar, physics, truth) over Zenoh")
     sim.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")
