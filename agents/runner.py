@@ -51,6 +51,10 @@ neighbour's subscription to it has reached this robot is lost for good (Zenoh do
 subscribers not yet known): under load at start-up, when the first links table opens the peer
 subscriptions, a neighbour's first state was missed and the estimate started 7 ticks late (the
 demo's leader stood still, 0.5-0.8 m behind the centralized run). Receivers drop the copies."""
+LINKS_WAIT_S = 0.03
+"""Real time: longest wait [s, wall] after a scan for the radio table it names (``Scan.links_tick``);
+then the tick runs on the table held (counted in ``links_late``). Lockstep waits until it is in: the
+sim sends the table again with its resend of the scan."""
 REAL_TIME_BUDGET = 0.7
 """Real time, sync exchange: every wait of a tick ends this many control periods after its scan
 arrived, so a late neighbour costs that tick's exactness, never the next tick."""
@@ -102,6 +106,13 @@ class AgentRunner:
         """Messages put again by ``_resend_due``."""
         self.copies = 0
         """Neighbour states received twice (a resend) and dropped."""
+        self._scan_at = 0.0
+        """When the pending scan arrived [s, monotonic]."""
+        self.links_late = 0
+        """Real-time ticks run before the radio table their scan named had arrived."""
+        self.links_waits = 0
+        """Ticks whose scan waited for its radio table (it arrived after the scan)."""
+        self._waited_for: int | None = None
         """(tick, cmd_vel, telemetry) last sent: a lockstep resend of that tick's scan gets them again."""
         s = self.swarm
         # The sim's scan carries the odometry of its tick (robot/<id>/odom is not needed here).
@@ -197,6 +208,7 @@ class AgentRunner:
             elif key.topic == "scan":
                 scan = Scan.from_bytes(item.payload)
                 self.pending.scan = scan
+                self._scan_at = time.monotonic()
                 if scan.odom is not None:
                     self.pending.odom = scan.odom
             elif key.topic in ("state", "est", "map") and key.robot_id != self.me:
@@ -400,6 +412,22 @@ class AgentRunner:
         # Until the next scan, a neighbour may still be waiting for one of this tick's messages.
         self._resend_at = time.monotonic() + PEER_RESEND_S
 
+    def _links_ready(self, scan: Scan) -> bool:
+        """Whether the radio table ``scan`` names is in (see ``Scan.links_tick``), or need not be waited for."""
+        if not self.cfg.radio.filter or scan.links_tick is None:
+            return True
+        held = self.pending.links
+        if held is not None and held.tick >= scan.links_tick:
+            return True
+        if self._waited_for != scan.tick:
+            self._waited_for = scan.tick
+            self.links_waits += 1
+        lockstep = self.cfg.run.lockstep or self.sim_lockstep
+        if not lockstep and time.monotonic() - self._scan_at > LINKS_WAIT_S:
+            self.links_late += 1
+            return True
+        return False
+
     def _send_map(self) -> None:
         delta = self.node.map_msg()
         if delta is not None:
@@ -454,17 +482,20 @@ class AgentRunner:
         subs = f"; peer subscription changes {self.peer_subs.changes}" if self.peer_subs is not None else ""
         return (f"robot {self.me}: {ticks} ticks, received per tick: {per_tick}{subs}; radio {self.node.radio.stats}; "
                 f"replayed goals {self.node.goal_replays}; exchange messages resent {self.resent}, "
-                f"copies dropped {self.copies}")
+                f"copies dropped {self.copies}; scans that waited for their radio table {self.links_waits} "
+                f"(ran without it {self.links_late})")
 
     def run(self, stop: threading.Event) -> None:
         """Until ``stop``: tick whenever a new scan (with its odometry) has arrived."""
         while not stop.is_set():
-            self.drain(0.1)
+            self.drain(0.01 if self.pending.scan is not None else 0.1)
             self._resend_due()
             scan, odom = self.pending.scan, self.pending.odom
             if scan is not None and odom is not None and odom.tick == scan.tick:
                 if self._answered is not None and scan.tick <= self._answered[0]:
                     self._answer_again(scan.tick)
+                    continue
+                if not self._links_ready(scan):
                     continue
                 self.tick(stop)
 

@@ -56,6 +56,11 @@ class Scan:
     """The robot's odometry of the same tick, riding along (the sim's scans carry it, so a robot
     needs one message per tick, not two; ``robot/<id>/odom`` is still published). Its
     ``robot_id``, ``tick`` and ``t_s`` are the scan's."""
+    links_tick: int | None = None
+    """Tick of the newest ``sim/links`` table the sim had sent with this scan (the sim's scans carry
+    it). Zenoh orders samples per key, not across keys: a robot that ran a tick on the scan before
+    the table reached it computed alone (no links yet) while its teammates counted on it. A robot
+    holds the scan until that table is in."""
 
     @property
     def angles_rad(self) -> FloatArray:
@@ -78,6 +83,7 @@ class Scan:
                 "ranges_m": f32_bytes(self.ranges_m),
                 "robot_hit": bits_bytes(self.robot_hit),
                 **({} if self.odom is None else {"odom": self.odom.motion()}),
+                **({} if self.links_tick is None else {"links_tick": self.links_tick}),
             },
         )
 
@@ -97,6 +103,7 @@ class Scan:
             if not isinstance(motion, dict):
                 raise DecodeError(f"{cls.KIND}.odom: expected a map, got {type(motion).__name__}")
             odom = Odom.from_motion(f"{cls.KIND}.odom", robot_id, tick, t_s, motion)
+        links_tick = get_int(cls.KIND, d, "links_tick", 0, tick) if "links_tick" in d else None
         return cls(
             robot_id,
             tick,
@@ -107,6 +114,7 @@ class Scan:
             ranges,
             get_bits(cls.KIND, d, "robot_hit", ranges.size),
             odom,
+            links_tick,
         )
 
 

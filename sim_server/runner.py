@@ -191,7 +191,7 @@ class SimRunner:
             self.bus.put(keys.robot(s, i, "odom"), odom.to_bytes())
             scan = Scan(
                 i, obs.tick, obs.t_s, float(lidar.angles[0]), 2.0 * np.pi / lidar.beams, lidar.max_range_m,
-                obs.scans.ranges_m[i], obs.scans.robot_hit[i], odom,
+                obs.scans.ranges_m[i], obs.scans.robot_hit[i], odom, self._links_sent[0] if self._links_sent else None,
             )
             self.bus.put(keys.robot(s, i, "scan"), scan.to_bytes())
         truth = TruthMsg(

@@ -12,14 +12,15 @@ from typing import Any
 
 import msgpack
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from agents.node import AgentNode
-from agents.runner import AgentRunner
+from agents.runner import LINKS_WAIT_S, AgentRunner
 from realm_swarm import keys
 from realm_swarm.config import load_config
-from realm_swarm.messages import Link, Links
+from realm_swarm.messages import Link, Links, Scan
 from realm_swarm.robot_messages import Goal, State
 from realm_swarm.transport import Inbound
 from realm_swarm.wire import DecodeError
@@ -229,3 +230,42 @@ def test_fuzz_goal_sequence_numbers_only_newer_goals_are_queued_and_every_refusa
                 assert seq == newest and (answer.startswith("accepted") != bool(refused))
     sequenced = [s.goal.seq for s in node.goals if s.goal.seq is not None]
     assert sequenced == sorted(set(sequenced))
+
+
+def _scan(tick: int, links_tick: int | None) -> bytes:
+    ranges = np.full(16, 5.0)
+    return Scan(0, tick, 0.1 * tick, -np.pi, 2 * np.pi / 16, 10.0, ranges, np.zeros(16, dtype=bool),
+                links_tick=links_tick).to_bytes()
+
+
+@pytest.mark.parametrize("lockstep", [True, False])
+def test_a_scan_waits_for_the_radio_table_it_names(lockstep: bool) -> None:
+    # Zenoh orders samples per key only: the tick-2 table may reach a robot after the tick-2 scan.
+    runner = _runner()  # holds the tick-1 table
+    runner.sim_lockstep = lockstep
+    runner.handle(Inbound(keys.robot(SWARM, 0, "scan"), _scan(2, links_tick=2)))
+    assert runner.pending.scan is not None and runner.pending.scan.links_tick == 2
+    assert not runner._links_ready(runner.pending.scan)
+    assert runner.links_waits == 1
+    if lockstep:
+        # No deadline: it waits for the table (the sim sends it again with the scan's resend).
+        runner._scan_at -= 10.0
+        assert not runner._links_ready(runner.pending.scan) and runner.links_late == 0
+        runner.handle(Inbound(keys.sim(SWARM, "links"), Links(2, 0.2, "range+los", (Link(0, 1),)).to_bytes()))
+        assert runner._links_ready(runner.pending.scan)
+        assert runner.node.radio.linked(1) and not runner.node.radio.linked(2)
+    else:
+        # Real time: at most LINKS_WAIT_S, then on with the table held, counted.
+        runner._scan_at -= 2 * LINKS_WAIT_S
+        assert runner._links_ready(runner.pending.scan) and runner.links_late == 1
+    assert runner.links_waits == 1  # one scan, counted once
+    # A table already in (or a scan naming none, as a MAVLink vehicle's) does not wait.
+    assert runner._links_ready(Scan.from_bytes(_scan(3, links_tick=1)))
+    assert runner._links_ready(Scan.from_bytes(_scan(3, links_tick=None)))
+
+
+def test_a_scan_naming_a_table_of_a_later_tick_is_rejected() -> None:
+    assert Scan.from_bytes(_scan(5, links_tick=5)).links_tick == 5
+    assert Scan.from_bytes(_scan(5, links_tick=None)).links_tick is None
+    with pytest.raises(DecodeError, match="links_tick"):
+        Scan.from_bytes(_scan(5, links_tick=6))
