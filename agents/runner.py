@@ -99,6 +99,7 @@ class AgentRunner:
         """The sim's clock says it runs in lockstep (then waits are not bounded by the tick)."""
         self.queries: queue.SimpleQueue[_Query] = queue.SimpleQueue()
         self._answered: tuple[int, bytes | None, bytes] | None = None
+        """(tick, cmd_vel, telemetry) last sent: a lockstep resend of that tick's scan gets them again."""
         self._tick_out: list[tuple[str, bytes]] = []
         """This tick's state and estimator rounds as sent (resent by ``_resend_due``)."""
         self._resend_at = math.inf
@@ -113,7 +114,7 @@ class AgentRunner:
         self.links_waits = 0
         """Ticks whose scan waited for its radio table (it arrived after the scan)."""
         self._waited_for: int | None = None
-        """(tick, cmd_vel, telemetry) last sent: a lockstep resend of that tick's scan gets them again."""
+        """Tick of the last scan counted in ``links_waits``."""
         s = self.swarm
         # The sim's scan carries the odometry of its tick (robot/<id>/odom is not needed here).
         own = [] if vehicle is not None else [keys.robot(s, self.me, "scan")]
