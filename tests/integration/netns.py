@@ -3,7 +3,9 @@
 The test makes every namespace, link and address itself, with names unique to the test, and
 removes them all afterwards (``lan``). Nothing touches the host's own interfaces: the hosts can
 reach each other and their own loopback only. ``tc netem`` puts loss and delay on each host's
-link when the kernel has it (``netem_supported``).
+link when the kernel has it (``netem_supported``). Where it does not, ``apply_bpf_loss`` drops
+packets at random in the kernel all the same: a classic-BPF ``tc`` filter in direct-action mode
+on the link's egress (``clsact``), which needs neither netem nor any tc action module.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import contextlib
 import os
 import shutil
 import subprocess
+import sys
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -71,6 +74,100 @@ def apply_netem(host: Host, loss_pct: float, delay_ms: float = 0.0, jitter_ms: f
     delay = ["delay", f"{delay_ms}ms", f"{jitter_ms}ms"] if delay_ms or jitter_ms else []
     subprocess.run(host.command(["tc", "qdisc", "replace", "dev", host.device, "root", "netem", "loss",
                                  f"{loss_pct}%", *delay]), check=True, capture_output=True, timeout=30)
+
+
+_SKF_AD_RANDOM = (1 << 32) - 0x1000 + 56
+"""``ld [SKF_AD_OFF + SKF_AD_RANDOM]``: a fresh random 32-bit number per packet (linux/filter.h)."""
+_TC_ACT_UNSPEC, _TC_ACT_SHOT = (1 << 32) - 1, 2
+
+
+def bpf_loss_program(loss_pct: float) -> str:
+    """The classic-BPF program, in ``tc``'s ``bytecode`` syntax, that drops ``loss_pct`` % of packets.
+
+    A = random; if A >= threshold the packet goes on (TC_ACT_UNSPEC), else it is dropped
+    (TC_ACT_SHOT). The threshold is ``loss_pct`` % of 2^32.
+    """
+    if not 0.0 <= loss_pct <= 100.0:
+        raise ValueError(f"loss_pct must be within 0..100, got {loss_pct}")
+    threshold = min(round(loss_pct / 100.0 * (1 << 32)), (1 << 32) - 1)
+    ops = [(0x20, 0, 0, _SKF_AD_RANDOM),  # BPF_LD | BPF_W | BPF_ABS
+           (0x35, 0, 1, threshold),       # BPF_JMP | BPF_JGE | BPF_K: pass if A >= threshold
+           (0x06, 0, 0, _TC_ACT_UNSPEC),  # BPF_RET: go on
+           (0x06, 0, 0, _TC_ACT_SHOT)]    # BPF_RET: drop
+    return ",".join([str(len(ops))] + [" ".join(map(str, op)) for op in ops])
+
+
+def _tc(host: Host, args: list[str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(host.command(["tc", *args]), capture_output=True, text=True, timeout=30)
+
+
+def apply_bpf_loss(host: Host, loss_pct: float) -> None:
+    """Kernel packet loss of ``loss_pct`` % on everything ``host`` sends onto the LAN, without netem.
+
+    RuntimeError naming the failing ``tc`` command when the kernel refuses it.
+    """
+    if shutil.which("tc") is None:
+        raise RuntimeError("the 'tc' command is not installed")
+    steps = [["qdisc", "replace", "dev", host.device, "clsact"],
+             ["filter", "replace", "dev", host.device, "egress", "pref", "1", "handle", "1", "bpf", "da",
+              "bytecode", bpf_loss_program(loss_pct)]]
+    for args in steps:
+        done = _tc(host, args)
+        if done.returncode != 0:
+            raise RuntimeError(f"tc {' '.join(args)}: {done.stderr.strip()}")
+
+
+def bpf_loss_supported(host: Host) -> str | None:
+    """None if ``apply_bpf_loss`` works on ``host``'s link, else why not (the link is left clean)."""
+    try:
+        apply_bpf_loss(host, 0.0)
+    except RuntimeError as exc:
+        return str(exc)
+    finally:
+        _tc(host, ["qdisc", "del", "dev", host.device, "clsact"])
+    return None
+
+
+_PROBE_RX = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind((sys.argv[1], int(sys.argv[2])))
+print("ready", flush=True)
+s.settimeout(1.0)
+got = set()
+try:
+    while True:
+        got.add(s.recv(64))
+except socket.timeout:
+    pass
+print(len(got), flush=True)
+"""
+
+_PROBE_TX = """
+import socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+for k in range(int(sys.argv[3])):
+    s.sendto(str(k).encode(), (sys.argv[1], int(sys.argv[2])))
+    time.sleep(0.0002)
+"""
+
+
+def measured_loss(src: Host, dst: Host, packets: int = 2000, port: int = 9911) -> float:
+    """The fraction of ``packets`` UDP datagrams sent from ``src`` that ``dst`` did not receive."""
+    rx = subprocess.Popen(dst.command([sys.executable, "-c", _PROBE_RX, dst.address, str(port)]),
+                          stdout=subprocess.PIPE, text=True)
+    try:
+        assert rx.stdout is not None
+        if rx.stdout.readline().strip() != "ready":
+            raise RuntimeError("the loss probe's receiver did not start")
+        subprocess.run(src.command([sys.executable, "-c", _PROBE_TX, dst.address, str(port), str(packets)]),
+                       check=True, timeout=60)
+        out, _ = rx.communicate(timeout=30)
+    finally:
+        if rx.poll() is None:
+            rx.kill()
+            rx.wait()
+    return 1.0 - int(out.strip()) / packets
 
 
 @contextlib.contextmanager

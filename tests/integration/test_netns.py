@@ -1,9 +1,11 @@
 """Multi-host for real: the sim and four robots in five network namespaces, Zenoh across a bridged LAN.
 
 Each robot is a Zenoh client of the sim's router at the sim's LAN address (explicit endpoints,
-no multicast); nothing leaves the test's namespaces. Every host's link gets ``tc netem`` loss of
-10 % where the kernel has netem; where it does not, the same 10 % is applied as message loss
-by the simulated radio instead (and the test says so), so the run is never a silent no-op.
+no multicast); nothing leaves the test's namespaces. Every host's link drops 10 % of the packets
+it sends, in the kernel: by ``tc netem`` where the kernel has netem, else by a random-drop BPF
+filter on the link (``netns.apply_bpf_loss``). The loss is measured across the LAN before the
+run. Only where neither can be set up is the same 10 % applied as message loss by the simulated
+radio instead (and the test says so), so the run is never a silent no-op.
 """
 
 from __future__ import annotations
@@ -16,7 +18,17 @@ import uuid
 
 import pytest
 
-from tests.integration.netns import NetnsUnavailable, apply_netem, check_available, exists, lan, netem_supported
+from tests.integration.netns import (
+    NetnsUnavailable,
+    apply_bpf_loss,
+    apply_netem,
+    bpf_loss_supported,
+    check_available,
+    exists,
+    lan,
+    measured_loss,
+    netem_supported,
+)
 from tests.integration.procs import ROOT, running, wait_for
 
 LOSS = 0.10
@@ -39,15 +51,27 @@ def test_four_robots_in_four_namespaces_keep_los_with_10_percent_loss(tmp_path, 
     with lan(5) as hosts:
         names = [h.netns for h in hosts]
         sim_host, robots = hosts[0], hosts[1:]
-        why_not = netem_supported(sim_host)
-        if why_not is None:
+        no_netem = netem_supported(sim_host)
+        no_bpf = bpf_loss_supported(sim_host) if no_netem is not None else None
+        if no_netem is None:
             for h in hosts:
                 apply_netem(h, LOSS * 100, delay_ms=2.0)
-            loss = ["--set", "radio.loss=0.0"]
+            how = "tc netem"
+        elif no_bpf is None:
+            for h in hosts:
+                apply_bpf_loss(h, LOSS * 100)
+            how = f"a tc BPF random-drop filter on every link ({no_netem})"
         else:
-            loss = ["--set", f"radio.loss={LOSS}"]
+            how = f"the sim radio: {no_netem}; {no_bpf}"
+        kernel_loss = no_netem is None or no_bpf is None
+        loss = ["--set", "radio.loss=0.0"] if kernel_loss else ["--set", f"radio.loss={LOSS}"]
+        probe = measured_loss(robots[0], sim_host) if kernel_loss else None
         with capsys.disabled():
-            print(f"\n[netns] loss {LOSS:.0%} by {'tc netem' if why_not is None else 'the sim radio: ' + why_not}")
+            print(f"\n[netns] loss {LOSS:.0%} by {how}"
+                  + (f"; measured robot 0 -> sim: {probe:.1%} of 2000 UDP datagrams" if probe is not None else ""))
+        if probe is not None:
+            # 2000 draws at p = 0.1: the standard deviation is 0.67 %, so this holds unless the loss is not there.
+            assert 0.06 <= probe <= 0.14, f"kernel loss on the LAN measured {probe:.1%}, configured {LOSS:.0%}"
         common = ["--set", f'run.swarm="{swarm}"', "--set", "robots.count=4", "--set", "zenoh.multicast_scouting=false",
                   "--set", "agent.goals=[{robot = 0, x = 6.0, y = 5.0}]",
                   "--set", f'agent.exchange="{exchange}"', *loss]
