@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint fuzz bench demo demo-mavlink docs-picture clean
+.PHONY: test lint fuzz bench demo demo-corners demo-mavlink docs-picture clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,14 +29,18 @@ fuzz: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/realm bench
 
-# The paper's navigation demo on the built-in office: sim + 4 robot processes, lockstep, headless.
+# Exploration of the built-in office: sim + 4 robot processes, lockstep, headless (about 3 min).
 demo: $(STAMP)
-	$(BIN)/realm launch configs/demo.toml --lockstep --out runs/demo
+	$(BIN)/realm demo explore
 
-# The README's picture: the demo run's map, trajectories and connectivity graph (runs the demo if needed).
+# The paper's navigation demo on the built-in office: robot 0 round 5 goals, the others keep LoS.
+demo-corners: $(STAMP)
+	$(BIN)/realm demo corners
+
+# The README's picture: the corners demo's map, trajectories and connectivity graph (runs it if needed).
 docs-picture: $(STAMP)
-	test -f runs/demo/metrics.jsonl || $(MAKE) demo
-	$(BIN)/realm plot runs/demo --picture docs/demo-map.png
+	test -f runs/demo-corners/metrics.jsonl || $(MAKE) demo-corners
+	$(BIN)/realm plot runs/demo-corners --picture docs/demo-map.png
 # The same demo with every robot flying a simulated MAVLink vehicle (UDP 14560..14563).
 demo-mavlink: $(STAMP)
 	$(BIN)/realm launch configs/demo.toml --lockstep --mavlink 14560 --out runs/demo-mavlink

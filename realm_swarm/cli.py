@@ -192,6 +192,23 @@ def _launch(args: argparse.Namespace) -> int:
     return code
 
 
+DEMOS = {"explore": "demo_explore.toml", "corners": "demo.toml"}
+"""``realm demo NAME``: the scenario file in the project's ``configs/``."""
+
+
+def _demo(args: argparse.Namespace) -> int:
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    path = configs / DEMOS[args.name]
+    if not path.is_file():
+        print(f"realm demo: {path} not found (the demos need the project's configs/ folder: run from a "
+              "source checkout, or `realm launch CONFIG --lockstep` with a scenario file)", file=sys.stderr)
+        return 2
+    args.config = str(path)
+    args.lockstep = True
+    args.out = args.out or str(Path("runs") / ("demo" if args.name == "explore" else f"demo-{args.name}"))
+    return _launch(args)
+
+
 def _eval(args: argparse.Namespace) -> int:
     from realm_swarm import evaluate
 
@@ -318,6 +335,17 @@ def build_parser() -> argparse.ArgumentParser:
                              "agents through --vehicle mavlink:...")
     add_common(launch)
     launch.set_defaults(func=_launch)
+    demo = sub.add_parser("demo", help="run a built-in demo headless in lockstep: 'explore' (default; the office "
+                                       "explored by 4 robots) or 'corners' (robot 0 round 5 goals)")
+    demo.add_argument("name", nargs="?", default="explore", choices=sorted(DEMOS))
+    demo.add_argument("--out", help="run directory (default runs/demo, runs/demo-corners)")
+    demo.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
+    demo.add_argument("--no-plots", action="store_true", help="do not write the PNG plots at the end")
+    demo.add_argument("--quiet", action="store_true", help="no progress line")
+    demo.add_argument("--progress-every", type=float, default=10.0, metavar="S",
+                      help="seconds between progress lines when not on a terminal")
+    demo.set_defaults(func=_demo, mavlink=None)
+    add_common(demo)
     ev = sub.add_parser("eval", help="run scenarios x controller variants x seeds headless; write a table")
     ev.add_argument("suite", help="suite TOML (see configs/eval/)")
     ev.add_argument("--out", help="output directory (default runs/eval-<timestamp>)")
