@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import uuid
@@ -108,3 +109,34 @@ def test_a_robot_sigstopped_for_3s_is_not_used_stale_and_rejoins(tmp_path):
     # still in the neighbour's own scan: agents go round it and never close in on it, issue 9).
     hits = [x for x in (tmp_path / "run" / "logs" / "sim.out").read_text().splitlines() if " hit " in x]
     assert summary["collisions"] == 0, hits
+
+
+def test_four_robots_explore_in_real_time_through_20_percent_loss_and_50ms_delay(tmp_path):
+    # The issue's acceptance run is the office (540.6 s of sim time, 9 min here: the closing note);
+    # the two rooms explore in about 31 s of wall time. Real time, so the loss and delay cost
+    # exchanges within the tick rather than stretching it (missed ticks are allowed, LoS is not).
+    cfg = tmp_path / "two_room.toml"
+    scenario = (ROOT / "configs" / "explore_two_room.toml").read_text()
+    scenario = scenario.replace('swarm = "explore-two-room"', f'swarm = "t{uuid.uuid4().hex[:8]}"')
+    cfg.write_text(scenario.replace("count = 3", "count = 4").replace("duration_s = 120.0", "duration_s = 90.0"))
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "realm_swarm.cli", "launch", str(cfg), "--out", str(out), "--no-record", "--no-plots",
+         "--quiet", "--set", "run.lockstep=false", "--fault", "loss:0.2", "--fault", "delay:0.05~0.02"],
+        cwd=ROOT, capture_output=True, text=True, timeout=240,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert summary["faults"]["radio"] == {"loss": 0.2, "delay_s": 0.05, "jitter_s": 0.02}
+    assert summary["lockstep"] is False and summary["status"] == "completed"
+    # The loss is real: each robot's radio filter dropped about a fifth of its teammates' messages.
+    for i in range(4):
+        stats = re.findall(r"RadioStats\(admitted=(\d+), unlinked=\d+, lost=(\d+)",
+                           (out / "logs" / f"agent{i}.out").read_text())
+        assert stats, f"robot {i} logged no radio counts"
+        admitted, lost = (int(x) for x in stats[-1])
+        assert 0.12 < lost / (admitted + lost) < 0.28, (i, admitted, lost)
+    assert all(r["true_connected"] for r in lines) and summary["connected_fraction"] == 1.0
+    assert summary["collisions"] == 0 and summary["false_edges"] == 0
+    assert summary["coverage"] >= 0.9, summary["coverage"]
