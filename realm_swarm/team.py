@@ -87,20 +87,21 @@ def parse_records(raw: object, max_robot: int) -> list[Record]:
     if len(raw) > MAX_RECORDS * _RECORD.size:
         raise ValueError(f"team table: {len(raw) // _RECORD.size} records (at most {MAX_RECORDS})")
     rows = list(_RECORD.iter_unpack(raw))
-    robots = {r[0] for r in rows}
-    if len(robots) != len(rows) or (rows and max(robots) > max_robot):
+    if not rows:
+        return []
+    robots, flags, stamps, xs, ys, costs = zip(*rows, strict=True)
+    if len(set(robots)) != len(rows) or max(robots) > max_robot:
         raise ValueError(f"team table: robot ids must be distinct and at most {max_robot}")
-    out = []
-    for robot, flags, stamp, x, y, cost in rows:
-        if stamp < 0 or flags > 15:
-            raise ValueError("team table: negative stamp or unknown flags")
-        for name, v in (("x", x), ("y", y)):
-            if not (math.isnan(v) or abs(v) <= 1e6):
-                raise ValueError(f"team table: {name} must be NaN (no target) or finite within 1e6 m")
-        if not -1.0 <= cost <= 1e7:
-            raise ValueError("team table: cost must be finite in [-1, 1e7] m")
-        out.append(Record(robot, stamp, x, y, cost, flags))
-    return out
+    # Column checks (a 16-robot state carries 16 records: a loop per record was a measurable part
+    # of decoding it). NaN fails every comparison, so it is told apart explicitly where allowed.
+    if min(stamps) < 0 or max(flags) > 15:
+        raise ValueError("team table: negative stamp or unknown flags")
+    for name, col in (("x", xs), ("y", ys)):
+        if not all(-1e6 <= v <= 1e6 or math.isnan(v) for v in col):
+            raise ValueError(f"team table: {name} must be NaN (no target) or finite within 1e6 m")
+    if not all(-1.0 <= c <= 1e7 for c in costs):
+        raise ValueError("team table: cost must be finite in [-1, 1e7] m")
+    return [Record(r, s, x, y, c, f) for r, f, s, x, y, c in rows]
 
 
 def elect(records: list[Record]) -> int:
