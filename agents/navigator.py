@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from realm_swarm.arraytypes import FloatArray
+from realm_swarm.arraytypes import BoolArray, FloatArray
 from realm_swarm.config import Config
 from realm_swarm.follow import GuardParams
 from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
@@ -41,6 +41,8 @@ class Navigator:
         cannot see each other's new picks and all chose the same one (measured)."""
         self.failures = 0
         """Replans in a row that found no path to the current goal."""
+        self._blocked_until: np.ndarray | None = None
+        """(rows, cols) tick until which the own scans' returns keep a cell blocked (``planner.scan_memory_s``)."""
         self.target: Frontier | None = None
         """Exploration: the frontier this robot is headed for."""
         self.visited: list[tuple[float, float, float]] = []
@@ -59,11 +61,11 @@ class Navigator:
         return tick >= self.next_replan
 
     def replan(self, tick: int, position: FloatArray, goal: tuple[float, float] | None,
-               explore: tuple[float, list[Pick]] | None = None, returns: FloatArray | None = None,
+               explore: tuple[float, list[Pick], bool] | None = None, returns: FloatArray | None = None,
                teammates: FloatArray | None = None) -> None:
         """Re-read the map and grow the cost field from ``position``; path to ``goal`` if any.
 
-        ``explore`` = (now [s], the team's picks): without a goal, re-pick the frontier
+        ``explore`` = (now [s], the team's picks, whether this robot leads): without a goal, re-pick the frontier
         target first and plan to it. ``returns`` (M, 2) [m; world]: the own latest scan
         returns, whose surroundings are blocked at their own precision (``GridPlanner.set_map``);
         ``teammates`` (K, 2) [m; world]: the neighbours' positions, dear to pass (picking a
@@ -72,8 +74,9 @@ class Navigator:
         start = time.perf_counter()
         self.next_replan = tick + self.cfg.planner.replan_every_ticks
         self.grown_tick = tick
+        remembered = self._remember_returns(tick, returns)
         self.planner.set_map(self.map.occupied(), self.map.known(), returns,
-                             teammates if explore is not None else None)
+                             teammates if explore is not None else None, remembered)
         self.plan = None
         grown = self.planner.grow(position)
         if not grown:
@@ -87,6 +90,18 @@ class Navigator:
         if goal is not None:
             self.failures = 0 if self.plan is not None else self.failures + 1
         self.plan_ms = (time.perf_counter() - start) * 1e3
+
+    def _remember_returns(self, tick: int, returns: FloatArray | None) -> BoolArray | None:
+        """Cells blocked by the scans of the last ``planner.scan_memory_s`` (this one's included); None: off."""
+        memory = round(self.cfg.planner.scan_memory_s / self.cfg.run.dt_s)
+        if memory <= 0:
+            return None
+        if self._blocked_until is None:
+            self._blocked_until = np.full((self.map.spec.rows, self.map.spec.cols), -(2**62), dtype=np.int64)
+        if returns is not None and returns.shape[0]:
+            self._blocked_until[self.planner.returns_band(returns)] = tick + memory
+        out: BoolArray = self._blocked_until >= tick
+        return out
 
     def field_fresh(self, tick: int) -> bool:
         """Whether the cost field was grown within the last replan period (robots without a goal skip replans)."""
@@ -129,8 +144,14 @@ class Navigator:
         return out
 
     # ---- exploration ----------------------------------------------------------------
-    def pick_frontier(self, t_s: float, picks: list[Pick]) -> Frontier | None:
-        """Re-pick the frontier target from the field grown in the last ``replan``; None if none is left."""
+    def pick_frontier(self, t_s: float, picks: list[Pick], leading: bool = False) -> Frontier | None:
+        """Re-pick the frontier target from the field grown in the last ``replan``; None if none is left.
+
+        A ``leading`` robot (with ``explore.leader_commits``) keeps its target while it is still
+        a frontier (``choose``'s ``committed``): in the Willow map's clutter the leader re-picked
+        among similar small frontiers nearly every replan, and its followers' bids displaced it
+        from its own (measured).
+        """
         e = self.cfg.explore
         if self.planner.field is None:
             return self.target
@@ -140,7 +161,8 @@ class Navigator:
                                         e.min_gain_cells, e.min_depth_m)
                    if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y, until in self.visited if t_s < until)]
         keep = (self.target.x_m, self.target.y_m) if self.target is not None else None
-        self.target = choose(self.robot_id, options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m, keep)
+        self.target = choose(self.robot_id, options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m, keep,
+                             committed=leading)
         self.options = len(options)
         # Done means no reachable frontier at all (every one taken by others is not done).
         if options:

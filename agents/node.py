@@ -629,7 +629,8 @@ class AgentNode:
         if self.exploring and (slot is None or slot.reached_at_s is None):
             picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in self._records() if r.has(HAS_TARGET)]
             mates = np.array([[q.state.x_m, q.state.y_m] for q in self.fresh_peers().values()]).reshape(-1, 2)
-            self.nav.replan(self.tick, self.position, None, (self.t_s, picks), self.obstacles, mates)
+            commits = self.cfg.explore.leader_commits and self.role == "leader"
+            self.nav.replan(self.tick, self.position, None, (self.t_s, picks, commits), self.obstacles, mates)
             target = self.nav.target
             if target is None:
                 self.frontier = None

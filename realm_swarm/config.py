@@ -337,8 +337,17 @@ class PlannerConfig:
     """Cost factor of unknown cells (1: as free)."""
     unreachable_after: int = 3
     """A goal is dropped (reported unreachable) after this many replans in a row find no path."""
+    scan_memory_s: float = 0.0
+    """Cells the robot's own scan returns have blocked (too near a return for its disc) stay blocked
+    this long [s, sim] after the last scan that blocked them (0: the latest scan only). With the
+    latest scan only, a 0.7 m gap reopened as soon as the robot backed away from it, and its plan
+    flipped between the gap and the long way round every few ticks (measured, Willow map). Off by
+    default: with 60 s and ``explore.leader_commits``, Willow seed 1 reached 37.6 % instead of 32 %
+    by 540 s (still stuck), the office took 539 / 713 s instead of 852 / 588 s (seeds 1, 2), and the
+    house ended at 95.9 % instead of 96.5 %: not yet a measured gain."""
 
     def __post_init__(self) -> None:
+        _positive("planner.scan_memory_s", self.scan_memory_s, allow_zero=True)
         if not 1 <= self.replan_every_ticks <= 1000:
             raise ConfigError(f"planner.replan_every_ticks: must be in [1, 1000], got {self.replan_every_ticks}")
         _positive("planner.lookahead_m", self.lookahead_m)
@@ -356,6 +365,10 @@ class ExploreConfig:
     enabled: bool = False
     hold_s: float = 0.0
     """A reached frontier target is held this long [s]."""
+    leader_commits: bool = False
+    """The leader keeps its frontier target while it is still a frontier, whatever the others bid
+    (``frontier.choose``'s ``committed``). In the Willow map's clutter the leader re-picked among
+    similar frontiers nearly every replan (measured). Off by default: see ``planner.scan_memory_s``."""
     min_frontier_cells: int = 4
     """Frontier clusters smaller than this are ignored."""
     min_gain_cells: int = 24

@@ -105,21 +105,30 @@ def frontiers(spec: GridSpec, mask: BoolArray, distance_m: FloatArray, min_cells
     return out
 
 
+KEEP_M = 1.5
+"""An option within this of a robot's current target [m] is that target, moved as the map grew."""
+
+
 def choose(robot: int, options: list[Frontier], picks: list[Pick], separation_m: float,
            gain_per_m: float, gain_cap_m: float, current: tuple[float, float] | None = None,
-           keep_bonus_m: float = 2.0) -> Frontier | None:
+           keep_bonus_m: float = 2.0, committed: bool = False) -> Frontier | None:
     """The best option for ``robot`` that no robot with a better bid has picked.
 
     Utility = ``gain_per_m`` x min(size, ``gain_cap_m``) - cost, plus ``keep_bonus_m`` for
-    the option within 1.5 m of the robot's ``current`` target (no dithering between two
+    the option within ``KEEP_M`` of the robot's ``current`` target (no dithering between two
     similar frontiers). An option within ``separation_m`` of another robot's pick is taken
     when that robot's cost to its pick is lower than ours to the option (or equal and its
-    id is lower).
+    id is lower). ``committed`` (the leader): the option nearest ``current`` within
+    ``KEEP_M`` is kept whatever the others bid and whatever else scores higher.
     """
+    if committed and current is not None and options:
+        near = min(options, key=lambda f: np.hypot(f.x_m - current[0], f.y_m - current[1]))
+        if np.hypot(near.x_m - current[0], near.y_m - current[1]) <= KEEP_M:
+            return near
 
     def utility(f: Frontier) -> float:
         u = gain_per_m * min(f.size_m, gain_cap_m) - f.cost_m
-        if current is not None and np.hypot(f.x_m - current[0], f.y_m - current[1]) <= 1.5:
+        if current is not None and np.hypot(f.x_m - current[0], f.y_m - current[1]) <= KEEP_M:
             u += keep_bonus_m
         return u
 

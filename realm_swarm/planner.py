@@ -128,7 +128,7 @@ class GridPlanner:
         self._origin: tuple[int, int] | None = None
 
     def set_map(self, occupied: BoolArray, known: BoolArray, returns: FloatArray | None = None,
-                teammates: FloatArray | None = None) -> None:
+                teammates: FloatArray | None = None, remembered: BoolArray | None = None) -> None:
         """New map reading: (rows, cols) occupied and known (free or occupied) cells.
 
         ``returns`` (M, 2) [m; world]: the robot's own latest scan returns. The map's distances
@@ -137,7 +137,8 @@ class GridPlanner:
         (``radius_m`` + wall gap to every return) never lets the robot through, and the team
         stood at one for 10 minutes (measured, Willow Garage map). Near the returns the band
         is therefore measured from the returns themselves. ``teammates`` (K, 2) [m; world]: the
-        neighbours' positions, whose cells cost more (``teammate_cost``).
+        neighbours' positions, whose cells cost more (``teammate_cost``). ``remembered``
+        (rows, cols): cells earlier scans' returns blocked (``returns_band``), blocked too.
         """
         p = self.params
         s = self.spec.cell_m
@@ -148,7 +149,9 @@ class GridPlanner:
         reach = p.radius_m + p.clearance_m
         self.blocked = gap < reach
         if returns is not None and returns.shape[0]:
-            self.blocked |= cells_near(self.spec, returns, p.radius_m + p.scan_gap_m)
+            self.blocked |= self.returns_band(returns)
+        if remembered is not None:
+            self.blocked |= remembered
         near = np.clip(1.0 - (gap - reach) / max(p.comfort_m, 1e-9), 0.0, 1.0)
         cost = 1.0 + p.near_cost * near
         self.cost = np.where(known, cost, cost * p.unknown_cost)
@@ -156,6 +159,10 @@ class GridPlanner:
             self.cost = self.cost + p.teammate_cost * cells_near(self.spec, teammates, p.teammate_reach_m)
         self.field = None
         self._origin = None
+
+    def returns_band(self, returns: FloatArray) -> BoolArray:
+        """(rows, cols) cells too near scan ``returns`` (M, 2) [m; world] for the robot's disc (radius + scan gap)."""
+        return cells_near(self.spec, returns, self.params.radius_m + self.params.scan_gap_m)
 
     def start_cell(self, position: FloatArray) -> tuple[int, int] | None:
         """The robot's cell, or the nearest unblocked cell within 0.6 m when it is in the blocked band."""

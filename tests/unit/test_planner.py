@@ -255,3 +255,36 @@ def test_the_never_seen_inside_of_a_shelf_is_no_frontier_but_an_unseen_room_is()
     assert len(both) == 2
     room = frontiers(SPEC, mask, dist, min_cells=4, known=known, min_gain_cells=24, min_depth_m=0.5)
     assert len(room) == 1 and room[0].x_m > 9.0 and room[0].y_m > 9.0
+
+
+def test_the_leader_keeps_its_frontier_against_cheaper_bids_and_better_options():
+    mine = Frontier(5.0, 5.0, 4.0, 6.0)
+    better = Frontier(1.0, 1.0, 8.0, 1.0)  # bigger and nearer: the better option on utility alone
+    bid = [Pick(0, 5.2, 5.0, 2.0)]  # a teammate nearer to it picked it too
+    assert choose(1, [mine, better], bid, 3.0, 0.5, 10.0, current=(5.3, 5.1)) == better
+    assert choose(1, [mine, better], bid, 3.0, 0.5, 10.0, current=(5.3, 5.1), committed=True) == mine
+    # Committed only to a target that is still a frontier (within 1.5 m of where it was).
+    assert choose(1, [mine, better], [], 3.0, 0.5, 10.0, current=(8.0, 8.0), committed=True) == better
+
+
+def test_a_gap_the_scan_found_too_narrow_stays_blocked_for_the_scan_memory():
+    from agents.navigator import Navigator
+    from realm_swarm.config import load_config
+    from realm_swarm.mapping import OccupancyMap
+
+    cfg = load_config(None, ["planner.scan_memory_s=3.0", "robots.radius_m=0.3"])  # default: off
+    nav = Navigator(cfg, 0, OccupancyMap(SPEC, 0))
+    # Returns on both sides of a 0.6 m gap at x = 6 m: a 0.6 m disc with the scan gap cannot pass.
+    returns = np.array([[6.0, y] for y in np.arange(0.0, 12.8, 0.1) if abs(y - 6.0) >= 0.3])
+    gap = SPEC.cell_of(np.array([[6.0, 6.0]]))[0]
+    nav.replan(0, np.array([2.0, 6.0]), (10.0, 6.0), returns=returns)
+    assert nav.planner.blocked[gap[0], gap[1]]
+    nav.replan(20, np.array([2.0, 6.0]), (10.0, 6.0), returns=np.zeros((0, 2)))  # 2 s later, returns out of view
+    assert nav.planner.blocked[gap[0], gap[1]]
+    assert nav.plan is None  # no way round: the wall of returns spans the map
+    nav.replan(31, np.array([2.0, 6.0]), (10.0, 6.0), returns=np.zeros((0, 2)))  # 3.1 s after the last sight
+    assert not nav.planner.blocked[gap[0], gap[1]] and nav.plan is not None
+    off = Navigator(load_config(None, ["planner.scan_memory_s=0.0"]), 0, OccupancyMap(SPEC, 0))
+    off.replan(0, np.array([2.0, 6.0]), (10.0, 6.0), returns=returns)
+    off.replan(1, np.array([2.0, 6.0]), (10.0, 6.0), returns=np.zeros((0, 2)))
+    assert not off.planner.blocked[gap[0], gap[1]]
