@@ -72,7 +72,8 @@ def test_six_robots_one_sigkilled_the_others_drop_it_reconverge_and_stay_connect
     # as the team moves, lambda2 and lambda3 come within 1 % of each other and the iterate needs
     # several periods to turn to the new v2, 5-13 % off meanwhile (in-process, with no fault at all,
     # at t = 4.4-5.1 s in this scenario). Measured 0.4-1.0 s in most runs, 2.2 s in one CI run;
-    # asserted within the run's 3.5 s after the kill (open: issue 9).
+    # asserted within the run's 3.5 s after the kill. (Tracking v2 through such a crossing would need a
+    # two-vector estimator, e.g. Rayleigh-Ritz on two iterates: a change of the `est` message.)
     settle = reconvergence_s(lines, kill_t, range(5), rel_tol=0.05)
     print(f"estimates agree {again:.1f} s after the kill, for good after {settle} s")
     assert settle is not None and settle <= 3.5, settle
