@@ -35,6 +35,14 @@ def _until(runner: AgentRunner, done: Callable[[], bool], what: str) -> None:
         runner.drain(0.01)
 
 
+def _put_until(sim: Bus, runner: AgentRunner, table: Links, done: Callable[[], bool], what: str) -> None:
+    end = time.monotonic() + DEADLINE_S
+    while not done():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        sim.put(keys.sim(SWARM, "links"), table.to_bytes())
+        runner.drain(0.05)
+
+
 @pytest.mark.parametrize("exchange", ["pipelined", "sync"])
 def test_an_unreachable_peer_is_never_delivered_and_a_new_link_is_heard_from_its_first_tick(exchange: str) -> None:
     port = free_port()
@@ -47,12 +55,18 @@ def test_an_unreachable_peer_is_never_delivered_and_a_new_link_is_heard_from_its
         runner = AgentRunner(cfg, node, bus)
         assert not any("/robot/*/" in k for k in bus.subscriptions)  # no wildcard with the radio filter on
         pubs = {j: sim.session.declare_publisher(keys.robot(SWARM, j, "state")) for j in (1, 2)}
+        links = sim.session.declare_publisher(keys.sim(SWARM, "links"))
+        # A put that no known subscriber matches is dropped: wait until the runner's subscription to the
+        # radio table has reached the sim's session (under load in CI the first table was put before it).
+        end = time.monotonic() + DEADLINE_S
+        while not links.matching_status.matching:
+            assert time.monotonic() < end, "the runner's links subscription never reached the sim's session"
+            time.sleep(0.005)
         state = VALID["state"]
         assert isinstance(state, State)
 
         def tick(t: int, linked: tuple[tuple[int, int], ...], forming: tuple[tuple[int, int], ...] = ()) -> None:
-            sim.put(keys.sim(SWARM, "links"), Links(t, 0.1 * t, "range", tuple(Link(a, b) for a, b in linked),
-                                                     forming).to_bytes())
+            links.put(Links(t, 0.1 * t, "range", tuple(Link(a, b) for a, b in linked), forming).to_bytes())
             _until(runner, lambda: runner.pending.links is not None and runner.pending.links.tick == t, "links")
             if 0 in {a for pair in (*linked, *forming) for a in pair}:
                 # The subscriptions the table asked for have reached the publishers' session.
@@ -97,10 +111,12 @@ def test_a_state_put_before_the_neighbour_subscribed_is_heard_through_the_lockst
         payload = dataclasses.replace(state, robot_id=1, tick=1, t_s=0.1, est=None).to_bytes()
         r1._put_exchange("state", payload)  # robot 0 has no links table yet: not subscribed, the put is lost
         # The link forms at tick 0 and carries from tick 1 (robot 1's put is a state of tick 1).
-        sim.put(keys.sim(SWARM, "links"), Links(0, 0.0, "range", (), ((0, 1),)).to_bytes())
-        _until(r0, lambda: r0.peer_subs is not None and 1 in r0.peer_subs.peers, "robot 0's subscription to robot 1")
-        sim.put(keys.sim(SWARM, "links"), Links(1, 0.1, "range", (Link(0, 1),)).to_bytes())
-        _until(r0, lambda: r0.pending.links is not None and r0.pending.links.tick == 1, "the tick-1 links")
+        # The sim's tables are put until robot 0 has them (a put before its subscription reached the
+        # sim's session is dropped: it happened under load in CI); a table put twice is the same table.
+        _put_until(sim, r0, Links(0, 0.0, "range", (), ((0, 1),)),
+                   lambda: r0.peer_subs is not None and 1 in r0.peer_subs.peers, "robot 0's subscription to robot 1")
+        _put_until(sim, r0, Links(1, 0.1, "range", (Link(0, 1),)),
+                   lambda: r0.pending.links is not None and r0.pending.links.tick == 1, "the tick-1 links")
         end = time.monotonic() + DEADLINE_S
         while buses[1].session.declare_publisher(keys.robot(SWARM, 1, "state")).matching_status.matching is False:
             assert time.monotonic() < end, "robot 0's subscription never reached robot 1"
