@@ -160,6 +160,8 @@ class FiedlerEstimator:
     """Neighbour values taken from an earlier round (their variables for the round were missing)."""
     resyncs: int = 0
     """Times the iterate could not follow the team's deflations and started again from a random x."""
+    clamped: int = 0
+    """Rounds whose step was cut to 1 / (own weighted degree): the degree had outgrown eps."""
     _v2: float = 0.0
     _v2_ok: bool = False
     _v2_all: dict[int, float] = field(default_factory=dict)
@@ -292,7 +294,16 @@ class FiedlerEstimator:
             if v.table_period == self._table_period and v.table_gen == self._snap_gen:
                 for rid, terms in v.table.items():
                     self._table.setdefault(rid, terms)
-        self.x -= self._eps * lx
+        # eps comes from the last result's largest degree. A degree that has grown past 1 / eps since
+        # (weak links at the snapshot, strong ones now) made the step unstable: x doubled every round
+        # and reached 1e150 (measured: the free controller's office exploration, whose robots spread
+        # until lambda2 ~ 1e-34 and the top degree 0.07, so eps = 7.3). With step x degree <= 1 the
+        # new x_i is a convex combination of x_i and its neighbours' x_j: never larger than the largest.
+        degree_now = sum(w.values())
+        step = self._eps if self._eps * degree_now <= 1.0 else 1.0 / degree_now
+        if step < self._eps:
+            self.clamped += 1
+        self.x -= step * lx
         if phase == self.period - 1:
             self._finish_period(period_index)
         self.round += 1

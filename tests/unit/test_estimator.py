@@ -170,3 +170,23 @@ def test_a_collapsed_iterate_is_not_trusted_and_restarts_from_a_random_vector():
     assert not any(e.trusted for e in ests) and len({e.x for e in ests}) == 4
     run_rounds(adj, 40, ests=ests)
     assert all(e.trusted and e.lambda2 == pytest.approx(2.0, rel=1e-3) for e in ests)
+
+
+def test_a_degree_that_outgrew_eps_never_blows_the_iterate_up():
+    # eps comes from the last result's top degree. A team whose links were weak (the free
+    # controller's spread-out office team: lambda2 ~ 1e-34, top degree 0.07, eps 7.3) stepped with
+    # that eps once a link grew strong, and x was multiplied by about -(2 eps A - 1) a round: it
+    # reached 1e150, which every decoder rejects. Whatever eps says, a round keeps each x_i within
+    # the range of its own and its neighbours' values (step x degree <= 1).
+    ests = [FiedlerEstimator(i, 2, np.random.default_rng(i)) for i in range(2)]
+    weak = np.array([[0.0, 0.01], [0.01, 0.0]])
+    run_rounds(weak, 40, ests=ests)
+    assert ests[0]._eps > 1.0  # 0.499 / 0.01, at most max_step / lambda2 = 12.5
+    for _ in range(40):
+        before, gens = [e.x for e in ests], [e.gen for e in ests]
+        run_rounds(weak * 200.0, 1, ests=ests)  # A = 2: eps x degree = 25
+        if [e.gen for e in ests] == gens:  # no deflation (a power-of-two rescale) this round
+            assert min(before) - 1e-12 <= min(e.x for e in ests) and max(e.x for e in ests) <= max(before) + 1e-12
+    assert any(e.clamped > 0 for e in ests)
+    run_rounds(weak * 200.0, 40, ests=ests)
+    assert all(e.lambda2 == pytest.approx(4.0, rel=1e-6) for e in ests)
