@@ -50,6 +50,15 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_run_outputs(parser: argparse.ArgumentParser) -> None:
+    """What a supervised run writes and prints (``launch`` and ``demo``)."""
+    parser.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
+    parser.add_argument("--no-plots", action="store_true", help="do not write the PNG plots at the end")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--progress-every", type=float, default=10.0, metavar="S",
+                        help="seconds between progress lines when not on a terminal")
+
+
 def add_common(parser: argparse.ArgumentParser) -> None:
     """Config overrides and the Zenoh arguments every networked role shares."""
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -325,11 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("config", nargs="?", help="scenario TOML (defaults apply when omitted)")
     launch.add_argument("--lockstep", action="store_true", help="reproducible, faster than real time")
     launch.add_argument("--out", help="run directory (default runs/<timestamp>)")
-    launch.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
-    launch.add_argument("--no-plots", action="store_true", help="do not write the PNG plots at the end")
-    launch.add_argument("--quiet", action="store_true", help="no progress line")
-    launch.add_argument("--progress-every", type=float, default=10.0, metavar="S",
-                        help="seconds between progress lines when not on a terminal")
+    add_run_outputs(launch)
     launch.add_argument("--mavlink", type=int, metavar="BASE_PORT",
                         help="robots are simulated MAVLink vehicles on UDP 127.0.0.1:BASE_PORT+i, flown by the "
                              "agents through --vehicle mavlink:...")
@@ -339,11 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
                                        "explored by 4 robots) or 'corners' (robot 0 round 5 goals)")
     demo.add_argument("name", nargs="?", default="explore", choices=sorted(DEMOS))
     demo.add_argument("--out", help="run directory (default runs/demo, runs/demo-corners)")
-    demo.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
-    demo.add_argument("--no-plots", action="store_true", help="do not write the PNG plots at the end")
-    demo.add_argument("--quiet", action="store_true", help="no progress line")
-    demo.add_argument("--progress-every", type=float, default=10.0, metavar="S",
-                      help="seconds between progress lines when not on a terminal")
+    add_run_outputs(demo)
     demo.set_defaults(func=_demo, mavlink=None)
     add_common(demo)
     ev = sub.add_parser("eval", help="run scenarios x controller variants x seeds headless; write a table")
