@@ -74,8 +74,8 @@ class Navigator:
         start = time.perf_counter()
         self.next_replan = tick + self.cfg.planner.replan_every_ticks
         self.grown_tick = tick
-        remembered = self._remember_returns(tick, returns)
-        self.planner.set_map(self.map.occupied(), self.map.known(), returns,
+        remembered = self._remember_returns(tick, returns)  # this scan's band included: not measured twice
+        self.planner.set_map(self.map.occupied(), self.map.known(), returns if remembered is None else None,
                              teammates if explore is not None else None, remembered)
         self.plan = None
         grown = self.planner.grow(position)
