@@ -295,7 +295,7 @@ class FiedlerEstimator:
                 for rid, terms in v.table.items():
                     self._table.setdefault(rid, terms)
         # eps comes from the last result's largest degree. A degree that has grown past 1 / eps since
-        # (weak links at the snapshot, strong ones now) made the step unstable: x doubled every round
+        # (weak links at the snapshot, strong ones now) made the step unstable: x grew some 49x a round
         # and reached 1e150 (measured: the free controller's office exploration, whose robots spread
         # until lambda2 ~ 1e-34 and the top degree 0.07, so eps = 7.3). With step x degree <= 1 the
         # new x_i is a convex combination of x_i and its neighbours' x_j: never larger than the largest.
