@@ -48,7 +48,7 @@ class Navigator:
         self.visited: list[tuple[float, float, float]] = []
         """Exploration: (x, y [m], until [s, sim]) frontier targets not to pick again (reached:
         for good; given up after a stall: for ``explore.retry_after_s``, since the team may
-        stand elsewhere by then)."""
+        stand elsewhere by then, doubled for each earlier give-up of the same one: ``give_up``)."""
         self.no_frontier_since: float | None = None
         self.options = 0
         """Reachable frontier clusters at the last pick."""
@@ -174,6 +174,19 @@ class Navigator:
     def avoid(self, x_m: float, y_m: float, until_s: float) -> None:
         """Do not pick the frontier at (x, y) [m] again before sim time ``until_s`` [s] (inf: never)."""
         self.visited.append((x_m, y_m, until_s))
+
+    def give_up(self, x_m: float, y_m: float, now_s: float, retry_s: float) -> float:
+        """Avoid the frontier at (x, y) after a stall: ``retry_s``, doubled for each earlier give-up within 1 m.
+
+        A pocket seen through a gap too narrow to pass stays a frontier: with a fixed retry time a
+        robot alone in the Willow map gave up 12 targets in its first 250 s, the same pockets
+        again once their retry time had run out (measured). Returns the time until which it is
+        avoided [s, sim].
+        """
+        earlier = sum(1 for x, y, _ in self.visited if math.hypot(x - x_m, y - y_m) <= 1.0)
+        until = now_s + retry_s * 2.0 ** min(earlier, 16)
+        self.visited.append((x_m, y_m, until))
+        return until
 
     def explore_done(self, t_s: float) -> bool:
         """No reachable frontier on the map for ``explore.done_after_s``."""

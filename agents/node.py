@@ -677,7 +677,7 @@ class AgentNode:
         if slot is not None and slot.frontier and self.nav is not None:
             log.info("robot %d: no progress to frontier (%.1f, %.1f) for %.0fs; giving it up", self.robot_id,
                      slot.goal.x_m, slot.goal.y_m, a.stall_s)
-            self.nav.avoid(slot.goal.x_m, slot.goal.y_m, self.t_s + self.cfg.explore.retry_after_s)
+            self.nav.give_up(slot.goal.x_m, slot.goal.y_m, self.t_s, self.cfg.explore.retry_after_s)
             self.nav.target = None
             self.nav.next_replan = self.tick
             self.frontier = None

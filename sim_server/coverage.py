@@ -7,7 +7,7 @@ from numba import njit
 from scipy import ndimage
 
 from realm_swarm.arraytypes import BoolArray, FloatArray, IntArray, Points
-from sim_server.world import World
+from sim_server.world import GridWorld, World
 
 
 @njit(cache=True, nogil=True)
@@ -36,6 +36,14 @@ class Coverage:
     space eroded by the radius, 4-connected to a start) plus the band it can touch
     (dilated back by the radius), restricted to free space. A cell is covered once its
     centre lies within the range of the scan beam pointing at it.
+
+    On a map file finer than the coverage grid (``GridWorld``) reachability is worked out
+    at the map's own resolution and then read at the coverage cells' centres
+    (``fine_reachable``): sampled at 0.2 m cell centres, the Willow Garage map's one-pixel
+    clutter (chair legs, 0.05 m) was mostly missed and a 0.5 m gap measured up to 0.4 m
+    wider, so 13 % of its "reachable" area (174 of 1314 m^2) lay where a 0.6 m disc does
+    not fit (measured; polygon worlds are sampled at the cells as before: on the office and
+    the forest, 0.05 m sampling changed the set by under 1 %).
     """
 
     def __init__(self, world: World, starts: Points, radius_m: float, max_range_m: float, cell_m: float = 0.2) -> None:
@@ -47,16 +55,16 @@ class Coverage:
         cols, rows = np.meshgrid(np.arange(w), np.arange(h))
         centres = self.origin + (np.column_stack((cols.ravel(), rows.ravel())) + 0.5) * cell_m
         free = world.free_mask(centres).reshape(h, w)
-        depth = np.asarray(ndimage.distance_transform_edt(free), dtype=np.float64) * cell_m
-        core = free & (depth >= radius_m)
-        labels, _ = ndimage.label(core)
-        start_cells = self._cells(starts)
-        ok = (start_cells[:, 0] >= 0) & (start_cells[:, 0] < h) & (start_cells[:, 1] >= 0) & (start_cells[:, 1] < w)
-        ids = {int(labels[r, c]) for r, c in start_cells[ok]} - {0}
-        reach = np.isin(labels, sorted(ids)) if ids else np.zeros_like(core)
-        grow = int(np.ceil(radius_m / cell_m)) + 1
-        # Grow only through free cells (4-connected), so the band never leaks through a wall.
-        self.reachable: BoolArray = ndimage.binary_dilation(reach, iterations=grow, mask=free) & free
+        self.reachable: BoolArray
+        if isinstance(world, GridWorld) and world.resolution_m < 0.75 * cell_m:
+            self.reachable = fine_reachable(world, starts, radius_m, centres).reshape(h, w) & free
+        else:
+            depth = np.asarray(ndimage.distance_transform_edt(free), dtype=np.float64) * cell_m
+            core = free & (depth >= radius_m)
+            reach = _start_components(core, self._cells(starts))
+            grow = int(np.ceil(radius_m / cell_m)) + 1
+            # Grow only through free cells (4-connected), so the band never leaks through a wall.
+            self.reachable = ndimage.binary_dilation(reach, iterations=grow, mask=free) & free
         self.total = int(self.reachable.sum())
         # A padded flat "still to cover" mask lets a fixed stencil index it without bounds checks.
         span = int(np.ceil(max_range_m / cell_m)) + 1
@@ -125,6 +133,44 @@ class Coverage:
     def fraction(self) -> float:
         """Covered share of the reachable cells, in [0, 1]; 0 when nothing is reachable."""
         return self._covered / self.total if self.total else 0.0
+
+
+def _start_components(core: BoolArray, start_cells: IntArray) -> BoolArray:
+    """The 4-connected components of ``core`` that hold a start cell (N, 2) [row, col]."""
+    h, w = core.shape
+    labels, _ = ndimage.label(core)
+    ok = (start_cells[:, 0] >= 0) & (start_cells[:, 0] < h) & (start_cells[:, 1] >= 0) & (start_cells[:, 1] < w)
+    ids = {int(labels[r, c]) for r, c in start_cells[ok]} - {0}
+    out: BoolArray = np.isin(labels, sorted(ids)) if ids else np.zeros_like(core)
+    return out
+
+
+def fine_reachable(world: GridWorld, starts: Points, radius_m: float, points: Points) -> BoolArray:
+    """(P,) whether each point lies where a disc of ``radius_m`` from the starts can reach, at the map's resolution.
+
+    A map cell is a centre the disc can take if its centre is at least ``radius_m`` from every
+    obstacle square (centre-to-centre distance less half a cell); the reachable band is every
+    free cell within ``radius_m`` of such a centre connected to a start. Points outside the
+    map are not reachable.
+    """
+    res = world.resolution_m
+    free = ~world.obstacle
+    half = 0.5 * res
+    depth = np.asarray(ndimage.distance_transform_edt(free), dtype=np.float64) * res - half
+    core = free & (depth >= radius_m)
+    ox, oy = world.origin_xy
+    start_cells = np.floor((np.asarray(starts, dtype=float) - (ox, oy)) / res).astype(np.intp)[:, ::-1]
+    reach = _start_components(core, start_cells)
+    if not reach.any():
+        return np.zeros(points.shape[0], dtype=bool)
+    band = free & (np.asarray(ndimage.distance_transform_edt(~reach), dtype=np.float64) * res <= radius_m + half)
+    h, w = free.shape
+    col = np.floor((points[:, 0] - ox) / res).astype(np.intp)
+    row = np.floor((points[:, 1] - oy) / res).astype(np.intp)
+    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    out = np.zeros(points.shape[0], dtype=bool)
+    out[inside] = band[row[inside], col[inside]]
+    return out
 
 
 def warm_up() -> None:

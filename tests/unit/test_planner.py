@@ -288,3 +288,16 @@ def test_a_gap_the_scan_found_too_narrow_stays_blocked_for_the_scan_memory():
     off.replan(0, np.array([2.0, 6.0]), (10.0, 6.0), returns=returns)
     off.replan(1, np.array([2.0, 6.0]), (10.0, 6.0), returns=np.zeros((0, 2)))
     assert not off.planner.blocked[gap[0], gap[1]]
+
+
+def test_a_frontier_given_up_again_is_avoided_twice_as_long_each_time():
+    from agents.navigator import Navigator
+    from realm_swarm.config import load_config
+    from realm_swarm.mapping import OccupancyMap
+
+    nav = Navigator(load_config(None, []), 0, OccupancyMap(SPEC, 0))
+    # Behind a gap too narrow to pass, a pocket is given up, comes back after the retry time, fails again...
+    assert nav.give_up(4.0, 4.0, 100.0, 45.0) == 145.0
+    assert nav.give_up(4.3, 4.2, 200.0, 45.0) == 290.0  # the same pocket (moved as the map grew): doubled
+    assert nav.give_up(4.1, 4.0, 300.0, 45.0) == 480.0
+    assert nav.give_up(9.0, 9.0, 300.0, 45.0) == 345.0  # another one: the plain retry time

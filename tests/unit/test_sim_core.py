@@ -14,7 +14,7 @@ from sim_server.physics import move
 from sim_server.sim import Simulator, load_world
 from sim_server.starts import StartError, auto_starts, check_starts
 from sim_server.truth import ground_truth, unweighted_lambda2
-from sim_server.world import PolygonWorld, rectangle
+from sim_server.world import GridWorld, PolygonWorld, rectangle
 
 ROOM = PolygonWorld("room", (0.0, 0.0, 10.0, 10.0), [rectangle(4.9, 0.0, 5.1, 8.0)])
 
@@ -117,6 +117,25 @@ def test_coverage_counts_only_reachable_free_space_and_grows_to_full():
     frac = cov.update(starts, np.zeros(1), scans.ranges_m, spec.angles)
     assert frac > 0.95
     assert cov.update(starts, np.zeros(1), scans.ranges_m, spec.angles) == frac
+
+
+@pytest.mark.parametrize(("gap_m", "right_counts"), [(0.5, False), (0.8, True)])
+def test_coverage_of_a_fine_map_counts_only_what_the_robots_disc_fits_into(gap_m, right_counts):
+    # A 0.05 m map, 8 x 4 m: a one-pixel wall at x = 4.00-4.05 m with one gap in it. Sampled at
+    # the 0.2 m coverage cells' centres (x = 3.9, 4.1 m) the wall is not there at all.
+    res = 0.05
+    obstacle = np.zeros((80, 160), dtype=bool)
+    obstacle[:, 80] = True
+    half = round(gap_m / res / 2)
+    obstacle[40 - half:40 + half, 80] = False
+    cov = Coverage(GridWorld("gap", obstacle, res, (0.0, 0.0)), np.array([[1.0, 2.0]]), 0.3, 20.0, cell_m=0.2)
+    right = cov.reachable[:, 21:].sum() * 0.2**2  # cells right of x = 4.2 m
+    left = cov.reachable[:, :20].sum() * 0.2**2
+    assert left == pytest.approx(4.0 * 4.0, rel=0.05)
+    if right_counts:
+        assert right == pytest.approx(3.8 * 4.0, rel=0.05)
+    else:
+        assert right == 0.0
 
 
 def test_coverage_is_partial_behind_a_wall():
