@@ -21,7 +21,8 @@ def run(
     """Launch each (team size, exchange) in real time; print missed ticks, estimator error, CPU and traffic."""
     print_fn(
         f"{'real-time team, office, 10 Hz, leader moving':<46} {'N':>3} {'exchange':>9} {'missed ticks':>13} "
-        f"{'late robot-ticks':>16} {'l2 err p50/p95':>15} {'CPU/robot':>10} {'B/robot/s':>10} {'step p99 ms':>12}"
+        f"{'late robot-ticks':>16} {'l2 err p50/p95':>15} {'trusted':>8} {'1 tick late':>12} {'CPU/robot':>10} "
+        f"{'B/robot/s':>10} {'step p99 ms':>12}"
     )
     out_rows = []
     for n, exchange in cases:
@@ -44,11 +45,18 @@ def run(
         step = s.get("control_step_ms_p99")
         print_fn(
             f"{'launch ' + s.get('status', '?'):<46} {n:>3} {resolved:>9} {s['missed_ticks']:>6}/{ticks:<6} "
-            f"{late / (ticks * n):>16.2%} {err_s:>15} {cpu if cpu is not None else float('nan'):>10.3f} "
+            f"{late / (ticks * n):>16.2%} {err_s:>15} {_pct(s.get('trusted_fraction')):>8} "
+            f"{_pct(s.get('lambda2_one_tick_late_rel_error_p95')):>12} {cpu if cpu is not None else float('nan'):>10.3f} "
             f"{s.get('bytes_per_robot_per_s') or 0:>10.0f} {step if step is not None else float('nan'):>12.1f}"
         )
         out_rows.append({"robots": n, "exchange": resolved, **s})
     print_fn("(missed ticks: the sim ran late, or some robot's command for the tick was not in by its end;")
     print_fn(" CPU/robot includes start-up; l2 err: trusted estimates against lambda2 of the agents' own A_ij;")
+    print_fn(" trusted: share of robot-ticks with a trusted estimate; 1 tick late: p95 relative error of the")
+    print_fn(" exact lambda2 of the previous tick's A_ij against this tick's, the floor of an estimate one tick old;")
     print_fn(" no recorder: it is a viewer's tool, and it costs about 12% of a core in real time)")
     return out_rows
+
+
+def _pct(value: object) -> str:
+    return f"{value:.1%}" if isinstance(value, float) else "-"

@@ -26,6 +26,11 @@ class AgentReports:
         self.dt_s = dt_s
         self.by_tick: dict[int, dict[int, Telemetry]] = {}
         self.rel_errors: list[float] = []
+        self.lag_errors: list[float] = []
+        """|lambda2(A_{t-1}) - lambda2(A_t)| / lambda2(A_t): the error of an exact value one tick late."""
+        self._last_lambda2: float | None = None
+        self.robot_ticks = 0
+        self.trusted_ticks = 0
         self.step_ms: list[float] = []
         self.false_edges = 0
         self.bytes_last: dict[int, int] = {}
@@ -116,6 +121,8 @@ class AgentReports:
                     false.add((min(i, j), max(i, j)))
         self.false_edges += len(false)
         out["false_edges"] = len(false)
+        self.robot_ticks += len(tels)
+        self.trusted_ticks += sum(1 for t in tels.values() if t.trusted)
         if len(ids) >= 2:
             lam, v2 = fiedler(a)
             out["weighted_lambda2"] = lam
@@ -124,6 +131,11 @@ class AgentReports:
                 for t in tels.values():
                     if t.trusted:
                         self.rel_errors.append(abs(t.lambda2_est - lam) / lam)
+                if self._last_lambda2 is not None:
+                    self.lag_errors.append(abs(self._last_lambda2 - lam) / lam)
+            self._last_lambda2 = lam
+        else:
+            self._last_lambda2 = None
         return out
 
     def summary(self) -> dict[str, Any]:
@@ -138,6 +150,8 @@ class AgentReports:
             "false_edges": self.false_edges,
             "lambda2_est_rel_error_p50": pct(self.rel_errors, 50),
             "lambda2_est_rel_error_p95": pct(self.rel_errors, 95),
+            "lambda2_one_tick_late_rel_error_p95": pct(self.lag_errors, 95),
+            "trusted_fraction": self.trusted_ticks / self.robot_ticks if self.robot_ticks else None,
             "control_step_ms_p50": pct(self.step_ms, 50),
             "control_step_ms_p99": pct(self.step_ms, 99),
             "bytes_per_robot_per_s": per_robot,

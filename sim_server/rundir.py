@@ -81,6 +81,8 @@ class Summary:
             "goals_total": None,
             "lambda2_est_rel_error_p50": None,
             "lambda2_est_rel_error_p95": None,
+            "lambda2_one_tick_late_rel_error_p95": None,
+            "trusted_fraction": None,
             "control_step_ms_p50": None,
             "control_step_ms_p99": None,
             "bytes_per_robot_per_s": None,
