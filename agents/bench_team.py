@@ -46,7 +46,8 @@ def run(
         print_fn(
             f"{'launch ' + s.get('status', '?'):<46} {n:>3} {resolved:>9} {s['missed_ticks']:>6}/{ticks:<6} "
             f"{late / (ticks * n):>16.2%} {err_s:>15} {_pct(s.get('trusted_fraction')):>8} "
-            f"{_pct(s.get('lambda2_one_tick_late_rel_error_p95')):>12} {cpu if cpu is not None else float('nan'):>10.3f} "
+            f"{_pct(s.get('lambda2_one_tick_late_rel_error_p95')):>12} "
+            f"{cpu if cpu is not None else float('nan'):>10.3f} "
             f"{s.get('bytes_per_robot_per_s') or 0:>10.0f} {step if step is not None else float('nan'):>12.1f}"
         )
         out_rows.append({"robots": n, "exchange": resolved, **s})

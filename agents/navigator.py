@@ -61,11 +61,13 @@ class Navigator:
         return tick >= self.next_replan
 
     def replan(self, tick: int, position: FloatArray, goal: tuple[float, float] | None,
-               explore: tuple[float, list[Pick], bool] | None = None, returns: FloatArray | None = None,
+               explore: tuple[float, list[Pick], bool, int] | None = None, returns: FloatArray | None = None,
                teammates: FloatArray | None = None) -> None:
         """Re-read the map and grow the cost field from ``position``; path to ``goal`` if any.
 
-        ``explore`` = (now [s], the team's picks, whether this robot leads): without a goal, re-pick the frontier
+        ``explore`` = (now [s], the team's picks, whether this robot keeps its target as the
+        leader (``explore.leader_commits``), the leader whose pick outranks every bid or -1):
+        without a goal, re-pick the frontier
         target first and plan to it. ``returns`` (M, 2) [m; world]: the own latest scan
         returns, whose surroundings are blocked at their own precision (``GridPlanner.set_map``);
         ``teammates`` (K, 2) [m; world]: the neighbours' positions, dear to pass (picking a
@@ -144,7 +146,7 @@ class Navigator:
         return out
 
     # ---- exploration ----------------------------------------------------------------
-    def pick_frontier(self, t_s: float, picks: list[Pick], leading: bool = False) -> Frontier | None:
+    def pick_frontier(self, t_s: float, picks: list[Pick], leading: bool = False, leader: int = -1) -> Frontier | None:
         """Re-pick the frontier target from the field grown in the last ``replan``; None if none is left.
 
         A ``leading`` robot (with ``explore.leader_commits``) keeps its target while it is still
@@ -162,7 +164,7 @@ class Navigator:
                    if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y, until in self.visited if t_s < until)]
         keep = (self.target.x_m, self.target.y_m) if self.target is not None else None
         self.target = choose(self.robot_id, options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m, keep,
-                             committed=leading)
+                             committed=leading, leader=leader)
         self.options = len(options)
         # Done means no reachable frontier at all (every one taken by others is not done).
         if options:

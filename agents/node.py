@@ -630,7 +630,9 @@ class AgentNode:
             picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in self._records() if r.has(HAS_TARGET)]
             mates = np.array([[q.state.x_m, q.state.y_m] for q in self.fresh_peers().values()]).reshape(-1, 2)
             commits = self.cfg.explore.leader_commits and self.role == "leader"
-            self.nav.replan(self.tick, self.position, None, (self.t_s, picks, commits), self.obstacles, mates)
+            # realm followers trail the leader, not their own picks: the leader's pick outranks every bid.
+            leader = self.leader if self.cfg.agent.controller == "realm" else -1
+            self.nav.replan(self.tick, self.position, None, (self.t_s, picks, commits, leader), self.obstacles, mates)
             target = self.nav.target
             if target is None:
                 self.frontier = None

@@ -111,7 +111,7 @@ KEEP_M = 1.5
 
 def choose(robot: int, options: list[Frontier], picks: list[Pick], separation_m: float,
            gain_per_m: float, gain_cap_m: float, current: tuple[float, float] | None = None,
-           keep_bonus_m: float = 2.0, committed: bool = False) -> Frontier | None:
+           keep_bonus_m: float = 2.0, committed: bool = False, leader: int = -1) -> Frontier | None:
     """The best option for ``robot`` that no robot with a better bid has picked.
 
     Utility = ``gain_per_m`` x min(size, ``gain_cap_m``) - cost, plus ``keep_bonus_m`` for
@@ -120,6 +120,12 @@ def choose(robot: int, options: list[Frontier], picks: list[Pick], separation_m:
     when that robot's cost to its pick is lower than ours to the option (or equal and its
     id is lower). ``committed`` (the leader): the option nearest ``current`` within
     ``KEEP_M`` is kept whatever the others bid and whatever else scores higher.
+
+    ``leader`` (the team's leader, -1: none): its pick outranks every bid. The leader chooses
+    as if nobody else had picked, and an option near its pick is taken for everyone else
+    whatever they bid. With followers that trail the leader rather than drive to their own
+    picks (the ``realm`` controller), a follower's cheaper bid only kept the leader off the
+    frontier nearest it, and the team went to a farther one and came back later (measured).
     """
     if committed and current is not None and options:
         near = min(options, key=lambda f: np.hypot(f.x_m - current[0], f.y_m - current[1]))
@@ -133,12 +139,12 @@ def choose(robot: int, options: list[Frontier], picks: list[Pick], separation_m:
         return u
 
     ranked = sorted(options, key=lambda f: -utility(f))
-    others = [p for p in picks if p.robot != robot]
+    others = [] if robot == leader else [p for p in picks if p.robot != robot]
     for f in ranked:
         taken = False
         for p in others:
             if np.hypot(p.x_m - f.x_m, p.y_m - f.y_m) <= separation_m and (
-                p.cost_m < f.cost_m or (p.cost_m == f.cost_m and p.robot < robot)
+                p.robot == leader or p.cost_m < f.cost_m or (p.cost_m == f.cost_m and p.robot < robot)
             ):
                 taken = True
                 break

@@ -119,6 +119,19 @@ def test_a_cheaper_bid_takes_the_frontier_and_ties_go_to_the_lower_id():
     assert choose(0, [f], [Pick(1, 5.0, 5.0, 6.0)], 3.0, 0.5, 10.0) == f
 
 
+def test_the_leaders_pick_outranks_every_bid_and_picks_stay_distinct():
+    near = Frontier(5.0, 5.0, 4.0, 6.0)  # the leader's best option: a follower bids less for it
+    far = Frontier(15.0, 5.0, 4.0, 16.0)
+    follower_bid = Pick(2, 5.2, 5.0, 2.0)
+    assert choose(1, [near, far], [follower_bid], 3.0, 0.5, 10.0) == far  # without a leader: the cheaper bid wins
+    assert choose(1, [near, far], [follower_bid], 3.0, 0.5, 10.0, leader=1) == near  # the leader ignores bids
+    # Robot 2, cheaper to the leader's pick, does not take it: it picks another (distinct targets).
+    leader_pick = Pick(1, near.x_m, near.y_m, near.cost_m)
+    mine = Frontier(5.1, 5.0, 4.0, 2.0)
+    assert choose(2, [mine, far], [leader_pick], 3.0, 0.5, 10.0, leader=1) == far
+    assert choose(2, [mine, far], [leader_pick], 3.0, 0.5, 10.0) == mine  # no leader: its cheaper bid keeps it
+
+
 def test_team_table_keeps_the_newest_record_and_round_trips():
     t = TeamTable()
     assert t.put(Record(3, 10, 1.0, 2.0, 5.0, HAS_TARGET))
