@@ -40,8 +40,8 @@ class Coverage:
     On a map file finer than the coverage grid (``GridWorld``) reachability is worked out
     at the map's own resolution and then read at the coverage cells' centres
     (``fine_reachable``): sampled at 0.2 m cell centres, the Willow Garage map's one-pixel
-    clutter (chair legs, 0.05 m) was mostly missed and a 0.5 m gap measured up to 0.4 m
-    wider, so 13 % of its "reachable" area (174 of 1314 m^2) lay where a 0.6 m disc does
+    clutter (chair legs, 0.05 m) was mostly missed and narrow gaps read wider than they
+    are, so 13 % of its "reachable" area (174 of 1314 m^2) lay where a 0.6 m disc does
     not fit (measured; polygon worlds are sampled at the cells as before: on the office and
     the forest, 0.05 m sampling changed the set by under 1 %).
     """
