@@ -631,7 +631,8 @@ class AgentNode:
             mates = np.array([[q.state.x_m, q.state.y_m] for q in self.fresh_peers().values()]).reshape(-1, 2)
             commits = self.cfg.explore.leader_commits and self.role == "leader"
             # realm followers trail the leader, not their own picks: the leader's pick outranks every bid.
-            leader = self.leader if self.cfg.agent.controller == "realm" else -1
+            outranks = self.cfg.explore.leader_outranks and self.cfg.agent.controller == "realm"
+            leader = self.leader if outranks else -1
             self.nav.replan(self.tick, self.position, None, (self.t_s, picks, commits, leader), self.obstacles, mates)
             target = self.nav.target
             if target is None:

@@ -365,6 +365,11 @@ class ExploreConfig:
     enabled: bool = False
     hold_s: float = 0.0
     """A reached frontier target is held this long [s]."""
+    leader_outranks: bool = True
+    """With the ``realm`` controller the leader's pick outranks every bid (``frontier.choose``'s
+    ``leader``): its followers trail it, so a follower's cheaper bid only kept the leader off the
+    frontier nearest it. Measured, 5 seeds: office done at 559 s instead of 663 s, house 96 s
+    instead of 139 s; but on the Willow map 2 of 5 seeds finished in 1800 s instead of 5 of 5."""
     leader_commits: bool = False
     """The leader keeps its frontier target while it is still a frontier, whatever the others bid
     (``frontier.choose``'s ``committed``). In the Willow map's clutter the leader re-picked among
