@@ -368,8 +368,9 @@ class ExploreConfig:
     leader_outranks: bool = True
     """With the ``realm`` controller the leader's pick outranks every bid (``frontier.choose``'s
     ``leader``): its followers trail it, so a follower's cheaper bid only kept the leader off the
-    frontier nearest it. Measured, 5 seeds: office done at 559 s instead of 663 s, house 96 s
-    instead of 139 s; but on the Willow map 2 of 5 seeds finished in 1800 s instead of 5 of 5."""
+    frontier nearest it. Measured, 4 robots, 5 seeds: office done at 559 s instead of 663 s, house
+    96 s instead of 139 s; but on the Willow map 2 of 5 seeds finished in 1800 s instead of 5 of
+    5, and 8 robots on the office (one run, ``make bench``) reached 95 % at 624 s instead of 387 s."""
     leader_commits: bool = False
     """The leader keeps its frontier target while it is still a frontier, whatever the others bid
     (``frontier.choose``'s ``committed``). In the Willow map's clutter the leader re-picked among
