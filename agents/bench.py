@@ -16,15 +16,19 @@ from sim_server.sim import load_world
 TARGET_P99_MS = 5.0
 
 
-def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, int, int, int]:
-    """Times [ms] of robot 0's step in a team of 7 in one room (6 neighbours); also state and scan sizes."""
+def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, np.ndarray, int, int, int]:
+    """Wall and CPU times [ms] of robot 0's step in a team of 7 in one room (6 neighbours); state and scan sizes.
+
+    The CPU time (this thread's) leaves out what the machine took away: on this VM the wall
+    time's tail follows other load and the hypervisor's steal, not the step.
+    """
     starts = "[[3.0, 5.0], [4.2, 5.0], [1.8, 5.0], [3.0, 6.2], [3.0, 3.8], [4.2, 6.2], [1.8, 3.8]]"
     cfg = load_config(None, ["robots.count=7", f"robots.starts={starts}", "agent.k_c=0.0"])
     team = InProcessTeam(cfg, load_world(cfg))
     for _ in range(5):
         team.step()
     node = team.nodes[0]
-    times = []
+    times, cpu = [], []
     state_size = scan_size = 0
     for _ in range(ticks):
         obs = team.sim.sense()
@@ -43,7 +47,7 @@ def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, int, int, int]:
         states = [s.to_bytes() for s in (n.state_msg() for n in others) if s is not None]
         rounds = node.est_rounds
         est_in = [[n.est_msg(obs.tick * rounds + r).to_bytes() for n in others] for r in range(rounds)]
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         node.on_odom(Odom.from_bytes(odom))
         node.on_scan(Scan.from_bytes(scan))
         mine = node.state_msg()
@@ -61,17 +65,22 @@ def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, int, int, int]:
         cmd.to_bytes()
         tel.to_bytes()
         times.append((time.perf_counter() - start) * 1e3)
+        cpu.append((time.thread_time() - start_cpu) * 1e3)
         team.sim.advance(np.zeros((7, 2)), np.zeros(7))
-    return np.array(times), state_size, scan_size, node.est_rounds
+    return np.array(times), np.array(cpu), state_size, scan_size, node.est_rounds
 
 
 def run(print_fn: Callable[[str], None] = print) -> dict[str, float]:
-    """Print the control-step table."""
-    times, state_size, scan_size, rounds = control_step_ms()
+    """Print the control-step table: wall time (the target's measure) and CPU time side by side."""
+    times, cpu, state_size, scan_size, rounds = control_step_ms(ticks=300)
     p50, p99 = float(np.percentile(times, 50)), float(np.percentile(times, 99))
+    c50, c99 = float(np.percentile(cpu, 50)), float(np.percentile(cpu, 99))
     verdict = "met" if p99 <= TARGET_P99_MS else "MISSED"
     label = f"agent control step, 6 neighbours, {rounds} estimator rounds"
     print_fn(f"{label:<56} p50 {p50:6.2f} ms  p99 {p99:6.2f} ms"
              f"  target p99 <= {TARGET_P99_MS:.0f} ms: {verdict}")
+    print_fn(f"{'  the same steps, CPU time of the thread':<56} p50 {c50:6.2f} ms  p99 {c99:6.2f} ms"
+             f"  ({'met' if c99 <= TARGET_P99_MS else 'MISSED'} on CPU time)")
     print_fn(f"{'state message (pose + flipped hull) vs raw scan':<56} {state_size} B vs {scan_size} B")
-    return {"control_step_p50_ms": p50, "control_step_p99_ms": p99, "state_bytes": state_size, "scan_bytes": scan_size}
+    return {"control_step_p50_ms": p50, "control_step_p99_ms": p99, "control_step_cpu_p50_ms": c50,
+            "control_step_cpu_p99_ms": c99, "state_bytes": state_size, "scan_bytes": scan_size}

@@ -50,6 +50,8 @@ def run(
             f"{cpu if cpu is not None else float('nan'):>10.3f} "
             f"{s.get('bytes_per_robot_per_s') or 0:>10.0f} {step if step is not None else float('nan'):>12.1f}"
         )
+        if s.get("error"):
+            print_fn(f"  run failed: {s['error']}")
         out_rows.append({"robots": n, "exchange": resolved, **s})
     print_fn("(missed ticks: the sim ran late, or some robot's command for the tick was not in by its end;")
     print_fn(" CPU/robot includes start-up; l2 err: trusted estimates against lambda2 of the agents' own A_ij;")

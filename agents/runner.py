@@ -22,16 +22,15 @@ from functools import partial
 
 import zenoh
 
-from agents import joining
+from agents import joining, warm
 from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
 from agents.node import AgentNode, node_rng
 from agents.peer_links import PeerSubscriptions
-from realm_swarm import follow, keys, mapping, planner
+from realm_swarm import keys
 from realm_swarm.config import Config
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan
 from realm_swarm.robot_messages import Est, Goal, MapDelta, State, Telemetry
 from realm_swarm.transport import Bus, Inbound, zenoh_config
-from realm_swarm.visibility import distance, ring_jit
 from realm_swarm.wire import DecodeError
 
 log = logging.getLogger("realm.agent")
@@ -118,6 +117,9 @@ class AgentRunner:
         s = self.swarm
         # The sim's scan carries the odometry of its tick (robot/<id>/odom is not needed here).
         own = [] if vehicle is not None else [keys.robot(s, self.me, "scan")]
+        self._newest_only = frozenset((*own, keys.robot(s, self.me, "odom"), keys.sim(s, "links"),
+                                       keys.sim(s, "clock")))
+        """Keys of which a drain handles only the newest queued sample (``_keep_newest``)."""
         self.peer_topics: tuple[keys.RobotTopic, ...] = ("state", "map") if node.pipelined else ("state", "est", "map")
         """A teammate's keys this robot reads (``est`` carries the sync exchange's rounds)."""
         self._bulk_peers = node.pipelined
@@ -275,7 +277,21 @@ class AgentRunner:
                 timeout_s = 0.0
             elif nxt is not None:
                 timeout_s = min(timeout_s, nxt - time.monotonic())
-        self.bus.drain(self.handle, timeout_s)
+        self.bus.drain(self.handle, timeout_s, keep_newest=self._keep_newest)
+
+    def _keep_newest(self, key: str) -> int:
+        """How many queued samples of ``key`` a drain handles (0: every one; see ``Bus.drain``).
+
+        Own scan and odometry, the radio table and the sim clock: the newest one. A teammate's
+        state: the newest two (the pipelined estimator steps with the previous tick's variables,
+        which ride on the state before the newest). Map deltas, estimator rounds, goals and
+        liveliness: every one.
+        """
+        if key in self._newest_only:
+            return 1
+        if key.endswith("/state"):
+            return 2
+        return 0
 
     def _expected_peers(self) -> set[int]:
         """Who to wait for: linked peers (simulated radio), else peers heard from recently.
@@ -484,7 +500,15 @@ class AgentRunner:
         return (f"robot {self.me}: {ticks} ticks, received per tick: {per_tick}{subs}; radio {self.node.radio.stats}; "
                 f"replayed goals {self.node.goal_replays}; exchange messages resent {self.resent}, "
                 f"copies dropped {self.copies}; scans that waited for their radio table {self.links_waits} "
-                f"(ran without it {self.links_late})")
+                f"(ran without it {self.links_late}); superseded before handling: {self._superseded()}")
+
+    def _superseded(self) -> str:
+        """Samples a drain dropped because newer ones of their key were queued, by topic."""
+        by_topic: dict[str, int] = {}
+        for key, n in self.bus.superseded.items():
+            topic = key.rsplit("/", 1)[-1]
+            by_topic[topic] = by_topic.get(topic, 0) + n
+        return ", ".join(f"{t} {n}" for t, n in sorted(by_topic.items())) or "none"
 
     def run(self, stop: threading.Event) -> None:
         """Until ``stop``: tick whenever a new scan (with its odometry) has arrived."""
@@ -525,12 +549,7 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
             raise ValueError(f"scenario goal rejected: {rejected[0]}")
         # Compile the numba kernels before the robot declares itself alive: the sim's lockstep
         # waits for live robots only, and a fresh checkout has no compile cache.
-        distance.warm_up()
-        ring_jit.warm_up()
-        follow.warm_up()
-        if node.map is not None:
-            mapping.warm_up()
-            planner.warm_up()
+        warm.warm_up(with_map=node.map is not None)
         bus = Bus(zenoh_config(cfg.zenoh, role=f"robot-{robot_id}"))
         if vehicle_url is not None:
             vehicle = MavlinkVehicle(cfg, robot_id, vehicle_url, bus.inbox.put)

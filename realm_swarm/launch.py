@@ -23,6 +23,8 @@ log = logging.getLogger("realm.launch")
 
 GRACE_S = 5.0
 """Wall time a process gets to stop after SIGINT before SIGKILL."""
+WARM_UP_TIMEOUT_S = 600.0
+"""How long the one-process kernel compile may take before the robots start anyway."""
 RECORDER_NICENESS = 10
 RECORDER_GRACE_S = 60.0
 """The recorder works off its queue after SIGINT (up to 30 s) before it closes the file."""
@@ -73,6 +75,29 @@ def _wait_ready(proc: subprocess.Popen[bytes], log_path: Path, marker: str, stop
         if stop.wait(0.05):
             return False
     return False
+
+
+def _warm_up(log_path: Path, env: dict[str, str], stop: threading.Event) -> None:
+    """Compile the robots' numba kernels in one process before the robots start (``agents.warm``).
+
+    With a cold cache every robot compiled them at once: 16 robots on 2 cores were not alive
+    within ``run.start_timeout_s``. With a warm cache this takes about a second (the imports).
+    """
+    started = time.monotonic()
+    with log_path.open("wb") as f:
+        proc = subprocess.Popen([sys.executable, "-m", "agents.warm", "--map"], stdout=f, stderr=subprocess.STDOUT,
+                                env=env)
+        while proc.poll() is None and time.monotonic() - started < WARM_UP_TIMEOUT_S:
+            if stop.wait(0.1):
+                break
+        if proc.poll() is None:
+            _stop(proc, "kernel warm-up")
+    took = time.monotonic() - started
+    if proc.returncode != 0:
+        log.warning("compiling the robots' kernels beforehand failed (exit %s after %.1f s, see %s); "
+                    "each robot compiles its own", proc.returncode, took, log_path)
+    elif took > 5.0:
+        log.info("compiled the robots' numba kernels in %.1f s (a fresh checkout has no compile cache)", took)
 
 
 def main(
@@ -149,6 +174,7 @@ def main(
     def vehicle(i: int) -> list[str]:
         return [] if mavlink_port is None else ["--vehicle", f"mavlink:udpout:127.0.0.1:{mavlink_port + i}"]
 
+    _warm_up(logs / "warm-up.out", env, stop)
     sim = spawn("sim", [*base, "sim", *cfg_arg, *sets, *mode, *wait, *fleet, "--out", str(out), *sim_net])
     agents = {
         i: spawn(f"agent{i}", [*base, "agent", *cfg_arg, *sets, "--id", str(i), *agent_mode, *vehicle(i), *agent_net],

@@ -159,10 +159,28 @@ residual (+inf: collapsed), top and least weighted degree."""
 _RESULT_SIZE = struct.calcsize(_RESULT_FORMAT)
 
 
+_PARSED_CACHE = 256
+"""Distinct packed results / weight rows a decoder remembers (``_parse_results``, ``_parse_row``)."""
+_results_seen: dict[bytes, tuple[PeriodResult, ...]] = {}
+_rows_seen: dict[tuple[bytes, bytes], dict[int, float]] = {}
+
+
+def _remember(cache: dict[Any, Any], raw: Any, value: Any) -> None:
+    if len(cache) >= _PARSED_CACHE:
+        cache.clear()
+    cache[raw] = value
+
+
 def _parse_results(k: str, raw: Any) -> tuple[PeriodResult, ...]:
-    """Flooded period results: at most ``MAX_RESULTS``, each checked field by field."""
+    """Flooded period results: at most ``MAX_RESULTS``, each checked field by field.
+
+    The same packed results reach a robot from every neighbour, round after round (they are
+    flooded): bytes already validated are answered from a small cache (the parse is pure).
+    """
     if raw is None:
         return ()
+    if isinstance(raw, bytes) and (hit := _results_seen.get(raw)) is not None:
+        return hit
     if not isinstance(raw, bytes) or len(raw) % _RESULT_SIZE or len(raw) > MAX_RESULTS * _RESULT_SIZE:
         raise DecodeError(f"{k}.results: expected at most {MAX_RESULTS} packed results of {_RESULT_SIZE} bytes")
     out = []
@@ -175,7 +193,9 @@ def _parse_results(k: str, raw: Any) -> tuple[PeriodResult, ...]:
         out.append(PeriodResult(period, base, mean, dev, norm2, lam, residual, degree, least))
     if len({r.period for r in out}) != len(out):
         raise DecodeError(f"{k}.results: periods must be distinct")
-    return tuple(out)
+    parsed = tuple(out)
+    _remember(_results_seen, raw, parsed)
+    return parsed
 
 
 _TERM_BOUNDS = ((-1e150, 1e150), (0.0, 1e300), (-1e300, 1e300), (0.0, 1e300), (0.0, float(MAX_ROBOTS)))
@@ -198,12 +218,13 @@ def _parse_vars(k: str, d: Any) -> EstimatorVars:
         raise DecodeError(f"{k}.table_terms: expected {n} rows of 5 float64")
     ids = _distinct_ids(f"{k}.table_ids", raw_ids)
     flat = struct.unpack(f"<{5 * n}d", raw_terms)
-    for c, (lo, hi) in enumerate(_TERM_BOUNDS):
-        if not all(lo <= x <= hi for x in flat[c::5]):
-            if not all(map(math.isfinite, flat)):
-                raise DecodeError(f"{k}.table_terms: contains NaN or inf")
-            raise DecodeError(
-                f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
+    # A NaN or inf term makes the sum non-finite (terms in range cannot overflow it), and with
+    # the sum finite, min and max of each column decide the ranges (NaN would confuse them).
+    if n and not _terms_in_range(flat):
+        if not all(map(math.isfinite, flat)):
+            raise DecodeError(f"{k}.table_terms: contains NaN or inf")
+        raise DecodeError(
+            f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
     table: dict[int, Terms] = {i: flat[5 * r:5 * r + 5] for r, i in enumerate(ids)}
     return EstimatorVars(
         get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
@@ -219,9 +240,27 @@ def _parse_vars(k: str, d: Any) -> EstimatorVars:
     )
 
 
+def _terms_in_range(flat: tuple[float, ...]) -> bool:
+    """Whether every term of a flat (K, 5) table is finite and within ``_TERM_BOUNDS`` (K >= 1).
+
+    A NaN or inf term makes the sum non-finite (terms in range cannot overflow it); with the
+    sum finite, each column's min and max decide (NaN would confuse them). Unrolled: this runs
+    for every estimator round from every neighbour.
+    """
+    if not math.isfinite(sum(flat)):
+        return False
+    x, x2, xlx, lx2, degree = flat[0::5], flat[1::5], flat[2::5], flat[3::5], flat[4::5]
+    return (-1e150 <= min(x) and max(x) <= 1e150 and 0.0 <= min(x2) and max(x2) <= 1e300
+            and -1e300 <= min(xlx) and max(xlx) <= 1e300 and 0.0 <= min(lx2) and max(lx2) <= 1e300
+            and 0.0 <= min(degree) and max(degree) <= _TERM_BOUNDS[4][1])
+
+
 def _optional_int(k: str, d: dict[str, Any], name: str) -> int:
     """An integer field in [-1, 2^62] that may be absent (-1: none)."""
-    return get_int(k, {name: d.get(name, -1)}, name, -1, 2**62)
+    value = d.get(name, -1)
+    if type(value) is int and -1 <= value <= 2**62:
+        return value
+    return get_int(k, {name: value}, name, -1, 2**62)  # raises, naming what is wrong
 
 
 def _distinct_ids(k: str, raw: bytes) -> tuple[int, ...]:
@@ -233,8 +272,13 @@ def _distinct_ids(k: str, raw: bytes) -> tuple[int, ...]:
 
 
 def _parse_row(k: str, raw: Any) -> dict[int, float] | None:
+    """The sender's A row (ids, weights); repeated in every round of a tick, so cached like the results."""
     if raw is None:
         return None
+    if isinstance(raw, list) and len(raw) == 2 and isinstance(raw[0], bytes) and isinstance(raw[1], bytes):
+        hit = _rows_seen.get((raw[0], raw[1]))
+        if hit is not None:
+            return dict(hit)
     if not (isinstance(raw, list) and len(raw) == 2 and all(isinstance(b, bytes) for b in raw)):
         raise DecodeError(f"{k}.row: expected [uint16 ids, float64 weights] or nil")
     if len(raw[0]) % 2 or len(raw[0]) > 2 * MAX_ROBOTS or len(raw[1]) != 4 * len(raw[0]):
@@ -243,7 +287,9 @@ def _parse_row(k: str, raw: Any) -> dict[int, float] | None:
     w = struct.unpack(f"<{len(ids)}d", raw[1])
     if not all(0.0 <= x <= 1e6 for x in w):
         raise DecodeError(f"{k}.row: weights must be finite and in [0, 1e6]")
-    return dict(zip(ids, w, strict=True))
+    row = dict(zip(ids, w, strict=True))
+    _remember(_rows_seen, (raw[0], raw[1]), row)
+    return dict(row)
 
 
 MAX_TRAIL_POINTS = 256
@@ -252,9 +298,11 @@ MAX_TRAIL_POINTS = 256
 def _trail_bytes(k: str, raw: Any) -> bytes:
     if not isinstance(raw, bytes) or len(raw) % 8 or len(raw) > 8 * MAX_TRAIL_POINTS:
         raise DecodeError(f"{k}.trail: expected float32 (K, 2) with K <= {MAX_TRAIL_POINTS}")
-    pts = np.frombuffer(raw, dtype="<f4")
-    if not np.all(np.isfinite(pts)) or np.any(np.abs(pts) > 1e6):
-        raise DecodeError(f"{k}.trail: points must be finite and within 1e6 m")
+    if raw:
+        # Struct and min/max: numpy's per-call overhead was most of this check for a few points.
+        pts = struct.unpack(f"<{len(raw) // 4}f", raw)
+        if not (math.isfinite(sum(pts)) and -1e6 <= min(pts) and max(pts) <= 1e6):
+            raise DecodeError(f"{k}.trail: points must be finite and within 1e6 m")
     return raw
 
 

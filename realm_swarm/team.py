@@ -97,11 +97,13 @@ def parse_records(raw: object, max_robot: int) -> list[Record]:
     if min(stamps) < 0 or max(flags) > 15:
         raise ValueError("team table: negative stamp or unknown flags")
     for name, col in (("x", xs), ("y", ys)):
-        if not all(-1e6 <= v <= 1e6 or math.isnan(v) for v in col):
+        targets = [v for v in col if v == v]  # NaN: no target
+        if targets and not (-1e6 <= min(targets) and max(targets) <= 1e6):
             raise ValueError(f"team table: {name} must be NaN (no target) or finite within 1e6 m")
-    if not all(-1.0 <= c <= 1e7 for c in costs):
+    if not (math.isfinite(sum(costs)) and -1.0 <= min(costs) and max(costs) <= 1e7):
         raise ValueError("team table: cost must be finite in [-1, 1e7] m")
-    return [Record(r, s, x, y, c, f) for r, f, s, x, y, c in rows]
+    new = tuple.__new__
+    return [new(Record, (r, s, x, y, c, f)) for r, f, s, x, y, c in rows]
 
 
 def elect(records: list[Record]) -> int:

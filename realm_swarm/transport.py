@@ -35,6 +35,8 @@ HANDSHAKE_TIMEOUT_MS = 2000
 BULK_CAPACITY = 1024
 """Samples a bulk subscription holds before zenoh's receive thread waits for the reader (about 50 s
 of one teammate's states and map deltas at 10 Hz)."""
+MAX_BATCH = 4096
+"""Most samples one ``drain`` with ``keep_newest`` takes from the queues (the rest wait for the next)."""
 
 STALL_OF_LEASE = 0.75
 """A stall of this share of the link lease reopens the session: a peer drops us 0.75 to 1 lease after
@@ -146,6 +148,8 @@ class Bus:
         self.sent_bytes: Counter[str] = Counter()
         self.recv_msgs: Counter[str] = Counter()
         self.recv_bytes: Counter[str] = Counter()
+        self.superseded: Counter[str] = Counter()
+        """Samples a ``drain`` with ``keep_newest`` dropped unhandled: newer ones of their key were queued."""
         self._declarations: list[Callable[[zenoh.Session], Any]] = []
         self._tokens_heard: set[str] = set()
         """Liveliness tokens delivered alive and not gone since (``_on_token``)."""
@@ -193,8 +197,16 @@ class Bus:
             self._handles.append(declaration(self.session))
         self.reopens += 1
 
-    def drain(self, handle: Callable[[Inbound], None], timeout_s: float, budget_s: float = 0.05) -> None:
+    def drain(self, handle: Callable[[Inbound], None], timeout_s: float, budget_s: float = 0.05,
+              keep_newest: Callable[[str], int] | None = None) -> None:
         """Pass queued samples to ``handle``, waiting up to ``timeout_s`` for the first one.
+
+        ``keep_newest(key)``: how many of the newest queued samples of ``key`` are worth handling
+        (0: all). With it, everything queued (up to ``MAX_BATCH``) is taken at once and the older
+        samples of such keys are dropped unhandled (counted in ``superseded``): a real-time
+        reader that fell behind jumps to its newest scan instead of working through a backlog
+        of stale ones (measured: a robot of 16 on 2 cores ran 276 ticks behind the sim, decoding
+        every queued state of its 15 teammates, and never caught up).
 
         Returns when the queue is empty or after ``budget_s`` of handling, so a flood of
         messages can never keep the caller from checking its stop flag. After a stall of the
@@ -209,6 +221,9 @@ class Bus:
                         "dropped it while it kept its old links)", self._stall_gap_s)
             self.reopen()
             log.info("Zenoh session reopened as %s", self.session.zid())
+        if keep_newest is not None:
+            self._drain_batch(handle, timeout_s, keep_newest)
+            return
         if self._bulk and self._poll_bulk(handle):
             timeout_s = 0.0
         try:
@@ -225,6 +240,37 @@ class Bus:
                 return
             self._poll_bulk(handle)
             handle(item)
+
+    def _drain_batch(self, handle: Callable[[Inbound], None], timeout_s: float,
+                     keep_newest: Callable[[str], int]) -> None:
+        """``drain`` with ``keep_newest``: take what is queued (in order of arrival), handle all but the superseded."""
+        batch: list[Inbound] = []
+        self._poll_bulk(batch.append)
+        if not batch:
+            try:
+                batch.append(self.inbox.get(timeout=max(timeout_s, 0.0)))
+            except queue.Empty:
+                return
+            self._poll_bulk(batch.append)
+        while len(batch) < MAX_BATCH:
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            self._poll_bulk(batch.append)
+            batch.append(item)
+        seen: Counter[str] = Counter()
+        keep = [False] * len(batch)
+        for k in range(len(batch) - 1, -1, -1):
+            key = batch[k].key
+            limit = keep_newest(key)
+            seen[key] += 1
+            keep[k] = limit <= 0 or seen[key] <= limit
+            if not keep[k]:
+                self.superseded[key] += 1
+        for item, wanted in zip(batch, keep, strict=True):
+            if wanted:
+                handle(item)
 
     def _poll_bulk(self, handle: Callable[[Inbound], None]) -> int:
         """Handle every sample waiting in the bulk subscriptions' channels; returns how many."""

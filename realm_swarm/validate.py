@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -47,7 +48,7 @@ def positive_scalar(name: str, value: Any, *, allow_zero: bool = False) -> float
         x = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected a number, got {value!r}") from None
-    if not np.isfinite(x):
+    if not math.isfinite(x):
         raise ValueError(f"{name}: must be finite, got {x}")
     if x < 0 or (x == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"

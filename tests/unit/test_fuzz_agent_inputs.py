@@ -54,7 +54,7 @@ class FakeBus:
     def put(self, key: str, payload: bytes) -> None:
         self.sent.append((key, payload))
 
-    def drain(self, handle: Any, timeout_s: float) -> None:
+    def drain(self, handle: Any, timeout_s: float, keep_newest: Any = None) -> None:
         """Nothing arrives: just wait out ``timeout_s``."""
         threading.Event().wait(max(timeout_s, 0.0))
 

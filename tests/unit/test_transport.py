@@ -74,3 +74,23 @@ def test_a_reopened_bus_is_a_new_session_with_the_same_declarations_and_its_toke
     finally:
         b.close()
         a.close()
+
+
+def test_a_drain_that_keeps_the_newest_skips_superseded_samples_and_keeps_the_order_of_the_rest():
+    bus = Bus(zenoh_config(ZenohConfig(multicast_scouting=False)))
+    try:
+        arrivals = ["scan/1", "state/1", "map/1", "scan/2", "state/2", "state/3", "map/2", "scan/3"]
+        for name in arrivals:
+            topic, n = name.split("/")
+            bus.inbox.put(Inbound(f"r/{topic}", n.encode()))
+        handled: list[Inbound] = []
+        limits = {"r/scan": 1, "r/state": 2}
+        bus.drain(handled.append, 0.0, keep_newest=lambda key: limits.get(key, 0))
+        assert [(i.key, i.payload) for i in handled] == [
+            ("r/map", b"1"), ("r/state", b"2"), ("r/state", b"3"), ("r/map", b"2"), ("r/scan", b"3")]
+        assert bus.superseded == {"r/scan": 2, "r/state": 1}
+        bus.inbox.put(Inbound("r/scan", b"4"))
+        bus.drain(handled.append, 0.0)  # without keep_newest: every sample, one by one
+        assert handled[-1].payload == b"4" and bus.superseded["r/scan"] == 2
+    finally:
+        bus.close()
