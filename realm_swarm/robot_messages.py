@@ -16,7 +16,8 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from realm_swarm.estimator import MAX_RESULTS, EstimatorVars, PeriodResult, Terms
+from realm_swarm.est_wire import vars_from_wire, vars_to_wire
+from realm_swarm.estimator import EstimatorVars
 from realm_swarm.mapping import CHUNK
 from realm_swarm.messages import MAX_ROBOTS, MAX_TICK
 from realm_swarm.team import Record, parse_records
@@ -79,7 +80,7 @@ class State:
     def to_bytes(self) -> bytes:
         """Encode."""
         d = field_map(self)
-        d["est"] = None if self.est is None else _vars_dict(self.est)
+        d["est"] = None if self.est is None else vars_to_wire(self.est)
         return pack(self.KIND, d)
 
     def visible_region(self) -> VisibleRegion:
@@ -119,7 +120,7 @@ class State:
             get_float(k, d, "goal_dist_m", -1.0, 1e7),
             get_float(k, d, "lambda2_est", 0.0, 1e6),
             get_bool(k, d, "trusted"),
-            None if d.get("est") is None else _parse_vars(f"{k}.est", d["est"]),
+            None if d.get("est") is None else vars_from_wire(f"{k}.est", d["est"]),
             get_int(k, d, "hops", -1, MAX_ROBOTS),
             get_float(k, d, "route_cost", -1.0, 1e9),
             get_int(k, d, "parent", -1, MAX_ROBOTS - 1),
@@ -133,163 +134,6 @@ class State:
             raise DecodeError(f"{k}.est.robot_id: {msg.est.robot_id} in robot {msg.robot_id}'s state")
         msg.visible_region()
         return msg
-
-
-def _vars_dict(v: EstimatorVars) -> dict[str, Any]:
-    """Wire form of estimator variables: the table as uint16 ids and float64 (K, 5) terms."""
-    ids = sorted(v.table)
-    terms = [x for i in ids for x in v.table[i]]
-    out: dict[str, Any] = {
-        "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
-        "table_ids": struct.pack(f"<{len(ids)}H", *ids), "table_terms": struct.pack(f"<{len(terms)}d", *terms),
-        "row": None, "gen": v.gen, "table_period": v.table_period, "table_gen": v.table_gen,
-        "results": b"".join(struct.pack(_RESULT_FORMAT, r.period, r.base_gen, r.mean, r.max_dev, r.norm2, r.lambda2,
-                                        r.residual, r.top_degree, r.min_degree) for r in v.results),
-    }
-    if v.row is not None:
-        row_ids = sorted(v.row)
-        out["row"] = [struct.pack(f"<{len(row_ids)}H", *row_ids),
-                      struct.pack(f"<{len(row_ids)}d", *(v.row[j] for j in row_ids))]
-    return out
-
-
-_RESULT_FORMAT = "<2q7d"
-"""One period result on the wire: period, base generation, mean, max |x - mean|, |x - mean|^2, lambda2,
-residual (+inf: collapsed), top and least weighted degree."""
-_RESULT_SIZE = struct.calcsize(_RESULT_FORMAT)
-
-
-_PARSED_CACHE = 256
-"""Distinct packed results / weight rows a decoder remembers (``_parse_results``, ``_parse_row``)."""
-_results_seen: dict[bytes, tuple[PeriodResult, ...]] = {}
-_rows_seen: dict[tuple[bytes, bytes], dict[int, float]] = {}
-
-
-def _remember(cache: dict[Any, Any], raw: Any, value: Any) -> None:
-    if len(cache) >= _PARSED_CACHE:
-        cache.clear()
-    cache[raw] = value
-
-
-def _parse_results(k: str, raw: Any) -> tuple[PeriodResult, ...]:
-    """Flooded period results: at most ``MAX_RESULTS``, each checked field by field.
-
-    The same packed results reach a robot from every neighbour, round after round (they are
-    flooded): bytes already validated are answered from a small cache (the parse is pure).
-    """
-    if raw is None:
-        return ()
-    if isinstance(raw, bytes) and (hit := _results_seen.get(raw)) is not None:
-        return hit
-    if not isinstance(raw, bytes) or len(raw) % _RESULT_SIZE or len(raw) > MAX_RESULTS * _RESULT_SIZE:
-        raise DecodeError(f"{k}.results: expected at most {MAX_RESULTS} packed results of {_RESULT_SIZE} bytes")
-    out = []
-    for period, base, mean, dev, norm2, lam, residual, degree, least in struct.iter_unpack(_RESULT_FORMAT, raw):
-        ok = (0 <= period <= 2**62 and -1 <= base < period and abs(mean) <= 1e150 and 0.0 <= dev <= 1e150
-              and 0.0 <= norm2 <= 1e300 and 0.0 <= lam <= 1e6 and residual >= 0.0
-              and 0.0 <= least <= degree <= MAX_ROBOTS)
-        if not ok:  # NaN fails every comparison
-            raise DecodeError(f"{k}.results: a field is NaN, infinite or out of range (period {period})")
-        out.append(PeriodResult(period, base, mean, dev, norm2, lam, residual, degree, least))
-    if len({r.period for r in out}) != len(out):
-        raise DecodeError(f"{k}.results: periods must be distinct")
-    parsed = tuple(out)
-    _remember(_results_seen, raw, parsed)
-    return parsed
-
-
-_TERM_BOUNDS = ((-1e150, 1e150), (0.0, 1e300), (-1e300, 1e300), (0.0, 1e300), (0.0, float(MAX_ROBOTS)))
-"""Allowed range of each table term: x, x^2, x L x, (L x)^2, weighted degree."""
-
-
-def _parse_vars(k: str, d: Any) -> EstimatorVars:
-    """Validate the wire form of estimator variables (``k`` names the field in errors).
-
-    Tables hold a few dozen numbers, so the checks run on Python tuples: numpy's per-call
-    overhead made this decoder the largest part of a control step (42 decodes per tick).
-    """
-    if not isinstance(d, dict):
-        raise DecodeError(f"{k}: expected a map")
-    raw_ids, raw_terms = d.get("table_ids"), d.get("table_terms")
-    if not isinstance(raw_ids, bytes) or len(raw_ids) % 2 or len(raw_ids) > 2 * MAX_ROBOTS:
-        raise DecodeError(f"{k}.table_ids: expected at most {MAX_ROBOTS} uint16 ids")
-    n = len(raw_ids) // 2
-    if not isinstance(raw_terms, bytes) or len(raw_terms) != 40 * n:
-        raise DecodeError(f"{k}.table_terms: expected {n} rows of 5 float64")
-    ids = _distinct_ids(f"{k}.table_ids", raw_ids)
-    flat = struct.unpack(f"<{5 * n}d", raw_terms)
-    # A NaN or inf term makes the sum non-finite (terms in range cannot overflow it), and with
-    # the sum finite, min and max of each column decide the ranges (NaN would confuse them).
-    if n and not _terms_in_range(flat):
-        if not all(map(math.isfinite, flat)):
-            raise DecodeError(f"{k}.table_terms: contains NaN or inf")
-        raise DecodeError(
-            f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
-    table: dict[int, Terms] = {i: flat[5 * r:5 * r + 5] for r, i in enumerate(ids)}
-    return EstimatorVars(
-        get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
-        get_int(k, d, "epoch", 0, 2**62),
-        get_int(k, d, "round", 0, 2**62),
-        get_float(k, d, "x", -1e150, 1e150),
-        table,
-        _parse_row(k, d.get("row")),
-        _optional_int(k, d, "gen"),
-        _optional_int(k, d, "table_period"),
-        _optional_int(k, d, "table_gen"),
-        _parse_results(k, d.get("results")),
-    )
-
-
-def _terms_in_range(flat: tuple[float, ...]) -> bool:
-    """Whether every term of a flat (K, 5) table is finite and within ``_TERM_BOUNDS`` (K >= 1).
-
-    A NaN or inf term makes the sum non-finite (terms in range cannot overflow it); with the
-    sum finite, each column's min and max decide (NaN would confuse them). Unrolled: this runs
-    for every estimator round from every neighbour.
-    """
-    if not math.isfinite(sum(flat)):
-        return False
-    x, x2, xlx, lx2, degree = flat[0::5], flat[1::5], flat[2::5], flat[3::5], flat[4::5]
-    return (-1e150 <= min(x) and max(x) <= 1e150 and 0.0 <= min(x2) and max(x2) <= 1e300
-            and -1e300 <= min(xlx) and max(xlx) <= 1e300 and 0.0 <= min(lx2) and max(lx2) <= 1e300
-            and 0.0 <= min(degree) and max(degree) <= _TERM_BOUNDS[4][1])
-
-
-def _optional_int(k: str, d: dict[str, Any], name: str) -> int:
-    """An integer field in [-1, 2^62] that may be absent (-1: none)."""
-    value = d.get(name, -1)
-    if type(value) is int and -1 <= value <= 2**62:
-        return value
-    return get_int(k, {name: value}, name, -1, 2**62)  # raises, naming what is wrong
-
-
-def _distinct_ids(k: str, raw: bytes) -> tuple[int, ...]:
-    """Little-endian uint16 robot ids, each below ``MAX_ROBOTS`` and none repeated."""
-    ids: tuple[int, ...] = struct.unpack(f"<{len(raw) // 2}H", raw)
-    if (ids and max(ids) >= MAX_ROBOTS) or len(set(ids)) != len(ids):
-        raise DecodeError(f"{k}: ids must be distinct and below {MAX_ROBOTS}")
-    return ids
-
-
-def _parse_row(k: str, raw: Any) -> dict[int, float] | None:
-    """The sender's A row (ids, weights); repeated in every round of a tick, so cached like the results."""
-    if raw is None:
-        return None
-    if isinstance(raw, list) and len(raw) == 2 and isinstance(raw[0], bytes) and isinstance(raw[1], bytes):
-        hit = _rows_seen.get((raw[0], raw[1]))
-        if hit is not None:
-            return dict(hit)
-    if not (isinstance(raw, list) and len(raw) == 2 and all(isinstance(b, bytes) for b in raw)):
-        raise DecodeError(f"{k}.row: expected [uint16 ids, float64 weights] or nil")
-    if len(raw[0]) % 2 or len(raw[0]) > 2 * MAX_ROBOTS or len(raw[1]) != 4 * len(raw[0]):
-        raise DecodeError(f"{k}.row: ids and weights do not match (at most {MAX_ROBOTS})")
-    ids = _distinct_ids(f"{k}.row", raw[0])
-    w = struct.unpack(f"<{len(ids)}d", raw[1])
-    if not all(0.0 <= x <= 1e6 for x in w):
-        raise DecodeError(f"{k}.row: weights must be finite and in [0, 1e6]")
-    row = dict(zip(ids, w, strict=True))
-    _remember(_rows_seen, (raw[0], raw[1]), row)
-    return dict(row)
 
 
 MAX_TRAIL_POINTS = 256
@@ -388,12 +232,12 @@ class Est:
 
     def to_bytes(self) -> bytes:
         """Encode."""
-        return pack(self.KIND, _vars_dict(self.vars))
+        return pack(self.KIND, vars_to_wire(self.vars))
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> Est:
         """Decode and validate."""
-        return cls(_parse_vars(cls.KIND, unpack(cls.KIND, payload)))
+        return cls(vars_from_wire(cls.KIND, unpack(cls.KIND, payload)))
 
 
 MAX_GOAL_SEQ = 2**62

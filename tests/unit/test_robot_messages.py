@@ -119,6 +119,40 @@ def test_est_rejects_malformed_tables():
         Est.from_bytes(msgpack.packb(two))
 
 
+@pytest.mark.parametrize("column", range(5))
+@pytest.mark.parametrize("value", [-1e301, 1e301, math.inf, -math.inf, math.nan])
+def test_est_rejects_a_bad_term_in_any_column_of_any_row(column, value):
+    terms = np.array([[0.5, 0.25, -0.2, 0.3, 2.0], [-0.25, 0.0625, 0.1, 0.2, 1.5], [0.1, 0.01, 0.0, 0.0, 1.0]])
+    raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {0: (0.0,) * 5})).to_bytes())
+    for row in range(3):
+        bad = terms.copy()
+        bad[row, column] = value
+        payload = msgpack.packb(dict(raw, table_ids=np.array([0, 3, 5], dtype="<u2").tobytes(),
+                                     table_terms=bad.tobytes()))
+        with pytest.raises(DecodeError, match="NaN or inf" if not math.isfinite(value) else "outside its range"):
+            Est.from_bytes(payload)
+    good = msgpack.packb(dict(raw, table_ids=np.array([0, 3, 5], dtype="<u2").tobytes(), table_terms=terms.tobytes()))
+    assert Est.from_bytes(good).vars.table[5] == tuple(terms[2])
+
+
+def test_flooded_results_and_rows_decoded_again_are_equal_and_not_shared():
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5)}, {0: 0.5, 7: 0.25}, gen=9,
+                      table_period=10, table_gen=9, results=(_result(8), _result(9)))
+    payload = Est(v).to_bytes()
+    first = Est.from_bytes(payload).vars
+    assert first.row is not None
+    first.row[0] = 99.0  # a receiver that changes what it got does not change what the next one gets
+    again = Est.from_bytes(payload).vars
+    assert again == v and again.results == v.results
+    raw = msgpack.unpackb(payload)
+    nan_row = [raw["row"][0], np.array([0.5, np.nan]).tobytes()]
+    with pytest.raises(DecodeError, match="weights"):
+        Est.from_bytes(msgpack.packb(dict(raw, row=nan_row)))
+    shifted = [raw["row"][0] + raw["row"][1][:2], raw["row"][1][2:]]  # the same bytes split elsewhere
+    with pytest.raises(DecodeError, match="row"):
+        Est.from_bytes(msgpack.packb(dict(raw, row=shifted)))
+
+
 def test_state_carries_estimator_variables_for_the_pipelined_exchange():
     region = VisibleRegion.from_scan(np.full(36, 5.0), np.linspace(-np.pi, np.pi, 36, endpoint=False), 10.0, 150.0)
     v = EstimatorVars(2, 7, 11, 0.5, {2: (0.5, 0.25, 0.1, 0.2, 1.0), 0: (-0.1, 0.01, 0.0, 0.0, 2.0)})
