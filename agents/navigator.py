@@ -7,6 +7,7 @@ frontier target (exploration). No I/O.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -50,6 +51,8 @@ class Navigator:
         for good; given up after a stall: for ``explore.retry_after_s``, since the team may
         stand elsewhere by then, doubled for each earlier give-up of the same one: ``give_up``)."""
         self.no_frontier_since: float | None = None
+        self.squeezed = False
+        """Exploration: the planner reads the map with ``planner.end_clearance_m`` (``_squeeze``)."""
         self.options = 0
         """Reachable frontier clusters at the last pick."""
         self.plan_ms = 0.0
@@ -77,8 +80,9 @@ class Navigator:
         self.next_replan = tick + self.cfg.planner.replan_every_ticks
         self.grown_tick = tick
         remembered = self._remember_returns(tick, returns)  # this scan's band included: not measured twice
+        points = self.map.obstacle_points() if self.cfg.planner.subcell_obstacles else None
         self.planner.set_map(self.map.occupied(), self.map.known(), returns if remembered is None else None,
-                             teammates if explore is not None else None, remembered)
+                             teammates if explore is not None else None, remembered, points)
         self.plan = None
         grown = self.planner.grow(position)
         if not grown:
@@ -173,6 +177,22 @@ class Navigator:
             self.no_frontier_since = t_s
         return self.target
 
+    def _squeeze(self) -> bool:
+        """Switch to ``planner.end_clearance_m`` (once, when exploration would be done); True if it switched now.
+
+        The map's distances are cell centre to cell centre (0.2 m cells): a doorway a few
+        centimetres wider than the robot's disc plus ``clearance_m`` can read closed, and the
+        room behind it stays unseen (measured, the Willow map's lab).
+        """
+        end = self.cfg.planner.end_clearance_m
+        if end < 0.0 or self.squeezed:
+            return False
+        self.squeezed = True
+        self.planner.params = dataclasses.replace(self.planner.params, clearance_m=end)
+        log.info("robot %d: no frontier left with clearance %.2f m; trying %.2f m", self.robot_id,
+                 self.cfg.planner.clearance_m, end)
+        return True
+
     def avoid(self, x_m: float, y_m: float, until_s: float) -> None:
         """Do not pick the frontier at (x, y) [m] again before sim time ``until_s`` [s] (inf: never)."""
         self.visited.append((x_m, y_m, until_s))
@@ -182,14 +202,20 @@ class Navigator:
 
         A pocket seen through a gap too narrow to pass stays a frontier: with a fixed retry time a
         robot alone in the Willow map gave up 12 targets in its first 250 s, the same pockets
-        again once their retry time had run out (measured). Returns the time until which it is
-        avoided [s, sim].
+        again once their retry time had run out (measured). Once the planner reads the map with
+        ``planner.end_clearance_m``, a frontier given up is avoided for good. Returns the time
+        until which it is avoided [s, sim].
         """
         earlier = sum(1 for x, y, _ in self.visited if math.hypot(x - x_m, y - y_m) <= 1.0)
-        until = now_s + retry_s * 2.0 ** min(earlier, 16)
+        # With the end clearance the robot is trying the last, narrowest ways: one try each.
+        until = math.inf if self.squeezed else now_s + retry_s * 2.0 ** min(earlier, 16)
         self.visited.append((x_m, y_m, until))
         return until
 
     def explore_done(self, t_s: float) -> bool:
-        """No reachable frontier on the map for ``explore.done_after_s``."""
-        return self.no_frontier_since is not None and t_s - self.no_frontier_since >= self.cfg.explore.done_after_s
+        """No reachable frontier on the map for ``explore.done_after_s`` (with the end clearance too, if set)."""
+        done = self.no_frontier_since is not None and t_s - self.no_frontier_since >= self.cfg.explore.done_after_s
+        if done and self._squeeze():
+            self.no_frontier_since = None  # the next replans read the map with the end clearance
+            return False
+        return done

@@ -333,6 +333,15 @@ class PlannerConfig:
     """The waypoint is the farthest path point within this path length that is in straight reach."""
     clearance_m: float = 0.1
     """Gap kept to obstacles beyond the robot radius [m]."""
+    end_clearance_m: float = -1.0
+    """Exploration: the gap kept once no frontier is reachable with ``clearance_m`` (-1: off; at
+    most ``clearance_m``). The robot then tries the narrower passages before it calls its
+    exploration done; the step guard still keeps its wall gap to every scan return."""
+    subcell_obstacles: bool = False
+    """Measure the blocked band from where the own returns lie in each occupied cell (their mean),
+    not from the cell's centre: with 0.2 m cells a doorway a few centimetres wider than the
+    robot's reach read closed or open depending on where the walls fell in their cells
+    (Willow map). Cells only teammates saw keep their centre (map deltas carry log-odds only)."""
     unknown_cost: float = 1.0
     """Cost factor of unknown cells (1: as free)."""
     unreachable_after: int = 3
@@ -352,6 +361,9 @@ class PlannerConfig:
             raise ConfigError(f"planner.replan_every_ticks: must be in [1, 1000], got {self.replan_every_ticks}")
         _positive("planner.lookahead_m", self.lookahead_m)
         _positive("planner.clearance_m", self.clearance_m, allow_zero=True)
+        if self.end_clearance_m != -1.0 and not 0.0 <= self.end_clearance_m <= self.clearance_m:
+            raise ConfigError(f"planner.end_clearance_m: must be -1 (off) or in [0, planner.clearance_m = "
+                              f"{self.clearance_m}], got {self.end_clearance_m}")
         if not 1.0 <= self.unknown_cost <= 100.0:
             raise ConfigError(f"planner.unknown_cost: must be in [1, 100], got {self.unknown_cost}")
         if not 1 <= self.unreachable_after <= 1000:

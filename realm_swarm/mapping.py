@@ -187,6 +187,10 @@ class OccupancyMap:
         """Sum of all layers [LOGODDS_UNIT]."""
         self.pending: set[tuple[int, int, int]] = set()
         """(robot, chunk row, chunk col) chunks to send on (own updates and news to relay)."""
+        self.hit_sum = np.zeros((spec.rows, spec.cols, 2), dtype=np.float64)
+        """Sum of the own scans' returns [m; world] that ended in each cell (``obstacle_points``)."""
+        self.hit_count = np.zeros((spec.rows, spec.cols), dtype=np.int64)
+        """How many own returns ended in each cell."""
 
     # ---- own sensing ----------------------------------------------------------------
     def integrate(self, position: FloatArray, yaw_rad: float, ranges_m: FloatArray, angles_rad: FloatArray,
@@ -210,6 +214,7 @@ class OccupancyMap:
         p = np.asarray(position, dtype=np.float64)
         ends = p + np.column_stack((r * np.cos(angles[use]), r * np.sin(angles[use])))
         free, occ = ray_cells(self.spec, p, ends, hit)
+        self._add_hits(p + (ends[hit] - p) * (ranges[use][hit] / r[hit])[:, None])
         layer = self.layers[self.owner].reshape(-1)
         cells = np.concatenate((free, occ))
         before = layer[cells].astype(np.int32)
@@ -228,6 +233,28 @@ class OccupancyMap:
             cw = self.spec.chunk_shape[1]
             self.pending.update((self.owner, int(k // cw), int(k % cw)) for k in chunks)
         return int(cells.size)
+
+    def _add_hits(self, points: FloatArray) -> None:
+        """Add returns (M, 2) [m; world] to the sums of the cells they lie in."""
+        rc = self.spec.cell_of(points)
+        inside = self.spec.inside(rc)
+        flat = rc[inside, 0] * self.spec.cols + rc[inside, 1]
+        np.add.at(self.hit_count.reshape(-1), flat, 1)
+        np.add.at(self.hit_sum.reshape(-1, 2), flat, points[inside])
+
+    def obstacle_points(self) -> FloatArray:
+        """(rows, cols, 2) where each occupied cell's obstacle is [m; world]; NaN for the other cells.
+
+        The mean of the own returns that ended in the cell, or its centre when only teammates'
+        layers saw it (their chunks carry log-odds only).
+        """
+        occ = self.occupied()
+        r, c = np.nonzero(occ)
+        out = np.full((self.spec.rows, self.spec.cols, 2), np.nan)
+        out[r, c] = self.spec.centre_of(np.column_stack((r, c)))
+        seen = occ & (self.hit_count > 0)
+        out[seen] = self.hit_sum[seen] / self.hit_count[seen][:, None]
+        return out
 
     # ---- sharing --------------------------------------------------------------------
     def chunk_data(self, robot: int, cr: int, cc: int) -> bytes:

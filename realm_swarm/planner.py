@@ -80,6 +80,41 @@ def _dijkstra(cost: np.ndarray, blocked: np.ndarray, r0: int, c0: int) -> np.nda
 
 
 @njit(cache=True, nogil=True)
+def _near_points(points: np.ndarray, x0: float, y0: float, cell: float, reach: float) -> np.ndarray:  # pragma: no cover
+    """(rows, cols) cells whose centre is closer than ``reach`` [m] to the point of an occupied cell.
+
+    ``points`` (rows, cols, 2) [m; world] holds each occupied cell's obstacle point, NaN elsewhere;
+    only points with a free 8-neighbour matter (inner cells of a wall are farther than its face).
+    """
+    rows, cols = points.shape[0], points.shape[1]
+    out = np.zeros((rows, cols), dtype=np.bool_)
+    k = math.ceil(reach / cell) + 1
+    r2 = reach * reach
+    for r in range(rows):
+        for c in range(cols):
+            px = points[r, c, 0]
+            if px != px:
+                continue
+            inner = True
+            for dr in range(-1, 2):
+                for dc in range(-1, 2):
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < rows and 0 <= cc < cols and points[rr, cc, 0] != points[rr, cc, 0]:
+                        inner = False
+            out[r, c] = True
+            if inner:
+                continue
+            py = points[r, c, 1]
+            for rr in range(max(r - k, 0), min(r + k + 1, rows)):
+                dy = y0 + (rr + 0.5) * cell - py
+                for cc in range(max(c - k, 0), min(c + k + 1, cols)):
+                    dx = x0 + (cc + 0.5) * cell - px
+                    if dx * dx + dy * dy < r2:
+                        out[rr, cc] = True
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _descend(dist: np.ndarray, r: int, c: int, max_steps: int) -> np.ndarray:  # pragma: no cover
     """Cells from (r, c) down the field to its zero, steepest neighbour each step."""
     rows, cols = dist.shape
@@ -128,7 +163,8 @@ class GridPlanner:
         self._origin: tuple[int, int] | None = None
 
     def set_map(self, occupied: BoolArray, known: BoolArray, returns: FloatArray | None = None,
-                teammates: FloatArray | None = None, remembered: BoolArray | None = None) -> None:
+                teammates: FloatArray | None = None, remembered: BoolArray | None = None,
+                points: FloatArray | None = None) -> None:
         """New map reading: (rows, cols) occupied and known (free or occupied) cells.
 
         ``returns`` (M, 2) [m; world]: the robot's own latest scan returns. The map's distances
@@ -139,6 +175,9 @@ class GridPlanner:
         is therefore measured from the returns themselves. ``teammates`` (K, 2) [m; world]: the
         neighbours' positions, whose cells cost more (``teammate_cost``). ``remembered``
         (rows, cols): cells earlier scans' returns blocked (``returns_band``), blocked too.
+        ``points`` (rows, cols, 2) [m; world]: where in each occupied cell its obstacle is
+        (``OccupancyMap.obstacle_points``; NaN for the other cells): the blocked band is then
+        measured from those points instead of the cell centres (``planner.subcell_obstacles``).
         """
         p = self.params
         s = self.spec.cell_m
@@ -147,7 +186,10 @@ class GridPlanner:
         else:
             gap = np.full(occupied.shape, np.inf)
         reach = p.radius_m + p.clearance_m
-        self.blocked = gap < reach
+        if points is not None:
+            self.blocked = _near_points(points, self.spec.x0_m, self.spec.y0_m, s, reach)
+        else:
+            self.blocked = gap < reach
         if returns is not None and returns.shape[0]:
             self.blocked |= self.returns_band(returns)
         if remembered is not None:
@@ -287,3 +329,4 @@ def warm_up() -> None:
     blocked = np.zeros((3, 3), dtype=bool)
     field = _dijkstra(np.ones((3, 3)), blocked, 0, 0)
     _descend(field, 2, 2, 9)
+    _near_points(np.full((3, 3, 2), np.nan), 0.0, 0.0, 0.2, 0.3)

@@ -296,6 +296,8 @@ def test_missing_required_link_endpoint_is_a_config_error(tmp_path: Path) -> Non
     ("text", "pattern"),
     [
         ("[run]\ndt_s = 0.0\n", r"run\.dt_s: must be > 0"),
+        ("[planner]\nend_clearance_m = 0.2\n", r"planner\.end_clearance_m: must be -1 \(off\) or in \[0, planner"),
+        ("[planner]\nend_clearance_m = -0.5\n", r"planner\.end_clearance_m: must be -1 \(off\)"),
         ("[run]\ndt_s = -0.1\n", r"run\.dt_s: must be > 0"),
         ("[run]\nduration_s = -1\n", r"run\.duration_s: must be >= 0"),
         ("[run]\nrobot_niceness = 20\n", r"run\.robot_niceness: must be an integer in \[0, 19\], got 20"),

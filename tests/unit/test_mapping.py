@@ -171,3 +171,28 @@ def test_grid_spec_rejects_nonsense():
         GridSpec.covering((0, 0, 1, 1), 0.0)
     with pytest.raises(ValueError, match="x1 > x0"):
         GridSpec.covering((0, 0, 0, 1), 0.1)
+
+
+def test_obstacle_points_are_the_mean_of_the_own_returns_in_a_cell_and_centres_for_teammates_cells():
+    m = OccupancyMap(SPEC, 0)
+    # A wall face at x = 5.17 m (inside its 0.2 m cell, 0.07 m past the cell's centre), seen thrice.
+    angles = np.linspace(-0.05, 0.05, 5)
+    for _ in range(3):
+        m.integrate(np.array([2.0, 4.0]), 0.0, 3.17 / np.cos(angles), angles, 10.0)
+    pts = m.obstacle_points()
+    occ = m.occupied()
+    assert occ.any() and np.all(np.isfinite(pts[occ])) and np.all(np.isnan(pts[~occ]))
+    assert np.allclose(pts[occ][:, 0], 5.17, atol=1e-6)  # on the face, not at the cells' centres
+    expect = {tuple(rc) for rc in SPEC.cell_of(np.column_stack((np.full(5, 5.17), 4.0 + 3.17 * np.tan(angles))))}
+    assert {tuple(rc) for rc in np.argwhere(occ)} == expect
+    # A teammate's chunk marks a cell the own scans never reached: its point is the cell's centre.
+    other = OccupancyMap(SPEC, 1)
+    other.integrate(np.array([8.0, 1.0]), np.pi / 2, np.full(3, 2.0), np.array([-0.01, 0.0, 0.01]), 10.0)
+    other.integrate(np.array([8.0, 1.0]), np.pi / 2, np.full(3, 2.0), np.array([-0.01, 0.0, 0.01]), 10.0)
+    other.integrate(np.array([8.0, 1.0]), np.pi / 2, np.full(3, 2.0), np.array([-0.01, 0.0, 0.01]), 10.0)
+    for robot, cr, cc, version, data in other.take_pending(64):
+        m.merge_chunk(robot, cr, cc, version, data)
+    theirs = m.occupied() & ~occ
+    assert theirs.any()
+    r, c = np.argwhere(theirs)[0]
+    assert np.allclose(m.obstacle_points()[r, c], SPEC.centre_of(np.array([[r, c]]))[0])

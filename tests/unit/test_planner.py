@@ -314,3 +314,74 @@ def test_a_frontier_given_up_again_is_avoided_twice_as_long_each_time():
     assert nav.give_up(4.3, 4.2, 200.0, 45.0) == 290.0  # the same pocket (moved as the map grew): doubled
     assert nav.give_up(4.1, 4.0, 300.0, 45.0) == 480.0
     assert nav.give_up(9.0, 9.0, 300.0, 45.0) == 345.0  # another one: the plain retry time
+
+
+class _FixedMap:
+    """A map that is what it is: occupied and known cells set by the test."""
+
+    def __init__(self, occupied: np.ndarray, known: np.ndarray) -> None:
+        self.spec = SPEC
+        self._occ, self._known = occupied, known
+
+    def occupied(self) -> np.ndarray:
+        return self._occ
+
+    def known(self) -> np.ndarray:
+        return self._known
+
+    def free(self) -> np.ndarray:
+        return self._known & ~self._occ
+
+
+def test_with_an_end_clearance_the_robot_tries_a_narrower_gap_before_it_calls_exploration_done():
+    from agents.navigator import Navigator
+    from realm_swarm.config import load_config
+
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    occ[:, 30] = True  # a wall at x = 6 m with a one-cell gap at y = 6.5 m (0.2 m from both sides)
+    occ[32, 30] = False
+    known = np.zeros_like(occ)
+    known[:, :34] = True  # seen: this side and a strip behind the wall; unknown beyond x = 6.8 m
+    base = ["robots.radius_m=0.15", "planner.clearance_m=0.1", "explore.enabled=true", "explore.done_after_s=1.0"]
+    results = {}
+    for end in (-1.0, 0.0):
+        nav = Navigator(load_config(None, [*base, f"planner.end_clearance_m={end}"]), 0, _FixedMap(occ, known))
+        nav.replan(0, np.array([2.0, 6.5]), None, explore=(0.0, [], False, -1))
+        assert nav.target is None  # 0.25 m of reach: the gap reads closed
+        assert nav.explore_done(1.0) is (end < 0)  # off: done; on: not yet, the map is read again
+        nav.replan(10, np.array([2.0, 6.5]), None, explore=(1.0, [], False, -1))
+        results[end] = nav.target
+        assert nav.explore_done(2.5) is (nav.target is None)
+    assert results[-1.0] is None
+    target = results[0.0]
+    assert target is not None and target.x_m > 6.2  # through the gap at the robot's own radius
+
+
+def _doorway_plan(radius_m: float, free_rows: range, faces: tuple[float, float] | None):
+    """Plan through a wall at x = 6.0-6.2 m whose doorway is ``free_rows``; ``faces``: the jambs' returns' y."""
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    occ[:, 30] = True
+    occ[free_rows, 30] = False
+    g = GridPlanner(SPEC, PlannerParams(radius_m=radius_m, clearance_m=0.1))
+    if faces is None:
+        g.set_map(occ, np.ones_like(occ))
+    else:
+        points = np.full((SPEC.rows, SPEC.cols, 2), np.nan)
+        rows = np.flatnonzero(occ[:, 30])
+        points[rows, 30] = SPEC.centre_of(np.column_stack((rows, np.full(rows.size, 30))))
+        points[free_rows.start - 1, 30] = (6.1, faces[0])
+        points[free_rows.stop, 30] = (6.1, faces[1])
+        g.set_map(occ, np.ones_like(occ), points=points)
+    y = SPEC.y0_m + 0.5 * (free_rows.start + free_rows.stop) * SPEC.cell_m
+    assert g.grow(np.array([2.0, y]))
+    return g.path_to(np.array([10.0, y]), 0.3)
+
+
+def test_obstacle_points_open_a_doorway_the_cell_centres_read_closed_and_close_one_they_read_open():
+    # Two free cells (y 6.2-6.6 m), reach 0.25 m: 0.2 m from the doorway's cells to the jambs' centres.
+    assert _doorway_plan(0.15, range(31, 33), None) is None
+    wide = _doorway_plan(0.15, range(31, 33), (6.0, 6.8))  # the faces 0.8 m apart
+    assert wide is not None and np.all(np.abs(wide.points[np.abs(wide.points[:, 0] - 6.1) < 0.15, 1] - 6.4) <= 0.2)
+    # Three free cells (y 6.2-6.8 m), reach 0.35 m: the centres read 0.4 m, the faces are 0.31 m away.
+    assert _doorway_plan(0.25, range(31, 34), None) is not None
+    assert _doorway_plan(0.25, range(31, 34), (6.19, 6.81)) is None
