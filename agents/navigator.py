@@ -181,8 +181,9 @@ class Navigator:
         """Switch to ``planner.end_clearance_m`` (once, when exploration would be done); True if it switched now.
 
         The map's distances are cell centre to cell centre (0.2 m cells): a doorway a few
-        centimetres wider than the robot's disc plus ``clearance_m`` can read closed, and the
-        room behind it stays unseen (measured, the Willow map's lab).
+        centimetres wider than the robot's disc plus ``clearance_m`` can read closed, and what
+        lies behind it stays unseen. On the Willow map one robot alone covered 94.95 % with an
+        end clearance of 0.05 m against 94.29 % without (done at 1310 s against 828 s).
         """
         end = self.cfg.planner.end_clearance_m
         if end < 0.0 or self.squeezed:

@@ -339,9 +339,10 @@ class PlannerConfig:
     exploration done; the step guard still keeps its wall gap to every scan return."""
     subcell_obstacles: bool = False
     """Measure the blocked band from where the own returns lie in each occupied cell (their mean),
-    not from the cell's centre: with 0.2 m cells a doorway a few centimetres wider than the
-    robot's reach read closed or open depending on where the walls fell in their cells
-    (Willow map). Cells only teammates saw keep their centre (map deltas carry log-odds only)."""
+    not from the cell's centre (with 0.2 m cells a passage reads up to a cell wider or narrower
+    than it is). Cells only teammates saw keep their centre (map deltas carry log-odds only).
+    Off by default: on the Willow map one robot alone covered 94.73 % with it against 94.29 %,
+    but a team of 4 was slower (82 % against 91 % at 1000 s, seed 1)."""
     unknown_cost: float = 1.0
     """Cost factor of unknown cells (1: as free)."""
     unreachable_after: int = 3

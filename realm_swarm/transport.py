@@ -206,7 +206,8 @@ class Bus:
         samples of such keys are dropped unhandled (counted in ``superseded``): a real-time
         reader that fell behind jumps to its newest scan instead of working through a backlog
         of stale ones (measured: a robot of 16 on 2 cores ran 276 ticks behind the sim, decoding
-        every queued state of its 15 teammates, and never caught up).
+        every queued state of its 15 teammates, and never caught up). Such a drain is bounded by
+        ``MAX_BATCH`` samples instead of ``budget_s`` (what it took from the queues, it handles).
 
         Returns when the queue is empty or after ``budget_s`` of handling, so a flood of
         messages can never keep the caller from checking its stop flag. After a stall of the
