@@ -222,19 +222,17 @@ class RealmControl:
         tree = [peers[j] for j in sorted(self._tree_ids(peers))]
         if not tree:
             return scale
-
-        def seen(at: FloatArray) -> list[int]:
-            pts = at + _RING
-            out = []
-            for q in tree:
-                body = (pts - np.array([q.state.x_m, q.state.y_m])) @ rot2(q.state.yaw_rad)
-                out.append(int(np.count_nonzero(np.atleast_1d(q.region.is_visible(body)))))
-            return out
-
-        now = seen(p)
-        for s in (scale, scale / 2, scale / 4, scale / 8):
-            after = seen(p + s * step)
-            if all(b >= min(a, _RING.shape[0]) for a, b in zip(now, after, strict=True)):
+        scales = (0.0, scale, scale / 2, scale / 4, scale / 8)  # 0: where the robot is now
+        ring = _RING.shape[0]
+        # One visibility query per neighbour for all five positions: (neighbours, positions) counts.
+        pts = (p + np.outer(scales, step))[:, None, :] + _RING[None, :, :]
+        counts = np.empty((len(tree), len(scales)), dtype=np.int64)
+        for k, q in enumerate(tree):
+            body = (pts.reshape(-1, 2) - np.array([q.state.x_m, q.state.y_m])) @ rot2(q.state.yaw_rad)
+            counts[k] = np.asarray(q.region.is_visible(body)).reshape(len(scales), ring).sum(axis=1)
+        need = np.minimum(counts[:, 0], ring)
+        for m, s in enumerate(scales[1:], start=1):
+            if np.all(counts[:, m] >= need):
                 return s
         return 0.0
 
