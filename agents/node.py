@@ -263,7 +263,8 @@ class AgentNode:
         """Bounds [m] a goal must fall in and the map covers (the area of operations, from the scenario)."""
         self._box = box
         if self.cfg.mapping.enabled:
-            self.map = OccupancyMap(GridSpec.covering(box, self.cfg.mapping.cell_m), self.robot_id)
+            self.map = OccupancyMap(GridSpec.covering(box, self.cfg.mapping.cell_m), self.robot_id,
+                                    track_hits=self.cfg.planner.subcell_obstacles)
             if self.cfg.planner.enabled:
                 self.nav = Navigator(self.cfg, self.robot_id, self.map)
 

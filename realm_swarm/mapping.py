@@ -176,8 +176,10 @@ def _touch_bound(spec: GridSpec, origin: FloatArray, ends: FloatArray) -> int:
 class OccupancyMap:
     """Robot ``owner``'s view: its own layer, the newest layers of the others, their sum."""
 
-    def __init__(self, spec: GridSpec, owner: int) -> None:
+    def __init__(self, spec: GridSpec, owner: int, track_hits: bool = False) -> None:
+        """``track_hits``: keep where the own returns fell in each cell (``obstacle_points``)."""
         self.spec = spec
+        self.track_hits = track_hits
         self.owner = int(owner)
         self.layers: dict[int, np.ndarray] = {owner: np.zeros((spec.rows, spec.cols), dtype=np.int16)}
         """Robot id -> (rows, cols) int16 log-odds layer."""
@@ -188,7 +190,7 @@ class OccupancyMap:
         self.pending: set[tuple[int, int, int]] = set()
         """(robot, chunk row, chunk col) chunks to send on (own updates and news to relay)."""
         self.hit_sum = np.zeros((spec.rows, spec.cols, 2), dtype=np.float64)
-        """Sum of the own scans' returns [m; world] that ended in each cell (``obstacle_points``)."""
+        """Sum of the own scans' returns [m; world] that ended in each cell (with ``track_hits``)."""
         self.hit_count = np.zeros((spec.rows, spec.cols), dtype=np.int64)
         """How many own returns ended in each cell."""
 
@@ -214,7 +216,8 @@ class OccupancyMap:
         p = np.asarray(position, dtype=np.float64)
         ends = p + np.column_stack((r * np.cos(angles[use]), r * np.sin(angles[use])))
         free, occ = ray_cells(self.spec, p, ends, hit)
-        self._add_hits(p + (ends[hit] - p) * (ranges[use][hit] / r[hit])[:, None])
+        if self.track_hits:
+            self._add_hits(p + (ends[hit] - p) * (ranges[use][hit] / r[hit])[:, None])
         layer = self.layers[self.owner].reshape(-1)
         cells = np.concatenate((free, occ))
         before = layer[cells].astype(np.int32)
@@ -245,8 +248,8 @@ class OccupancyMap:
     def obstacle_points(self) -> FloatArray:
         """(rows, cols, 2) where each occupied cell's obstacle is [m; world]; NaN for the other cells.
 
-        The mean of the own returns that ended in the cell, or its centre when only teammates'
-        layers saw it (their chunks carry log-odds only).
+        The mean of the own returns that ended in the cell (with ``track_hits``), or its centre
+        when only teammates' layers saw it (their chunks carry log-odds only).
         """
         occ = self.occupied()
         r, c = np.nonzero(occ)

@@ -174,7 +174,7 @@ def test_grid_spec_rejects_nonsense():
 
 
 def test_obstacle_points_are_the_mean_of_the_own_returns_in_a_cell_and_centres_for_teammates_cells():
-    m = OccupancyMap(SPEC, 0)
+    m = OccupancyMap(SPEC, 0, track_hits=True)
     # A wall face at x = 5.17 m (inside its 0.2 m cell, 0.07 m past the cell's centre), seen thrice.
     angles = np.linspace(-0.05, 0.05, 5)
     for _ in range(3):
@@ -196,3 +196,8 @@ def test_obstacle_points_are_the_mean_of_the_own_returns_in_a_cell_and_centres_f
     assert theirs.any()
     r, c = np.argwhere(theirs)[0]
     assert np.allclose(m.obstacle_points()[r, c], SPEC.centre_of(np.array([[r, c]]))[0])
+    untracked = OccupancyMap(SPEC, 0)  # the default: nothing kept, every occupied cell's centre
+    for _ in range(3):
+        untracked.integrate(np.array([2.0, 4.0]), 0.0, 3.17 / np.cos(angles), angles, 10.0)
+    cells = np.argwhere(untracked.occupied())
+    assert np.allclose(untracked.obstacle_points()[cells[:, 0], cells[:, 1]], SPEC.centre_of(cells))
