@@ -508,7 +508,7 @@ class AgentNode:
         beta = {j: float(b) for j, b in zip(self.row_ids, self.row.beta, strict=True)} if self.row else {}
         tel = Telemetry(
             self.robot_id, max(self.tick, 0), self.t_s, est.lambda2, float(np.clip(est.v2, -1.0, 1.0)), est.trusted,
-            row, beta, min(float(np.linalg.norm(u_c)), 1e6), min(float(np.linalg.norm(u_n)), 1e6), self.step_ms,
+            row, beta, min(math.hypot(*u_c), 1e6), min(math.hypot(*u_n), 1e6), self.step_ms,
             self.role,
             self.invalid_messages, 0, self.goals_reached + self.frontiers_reached,
             self.goals_total + self.frontiers_reached + (self.frontier is not None), self._goals_left(),
@@ -576,7 +576,7 @@ class AgentNode:
             return self.nav.velocity(self.position, (goal.x_m, goal.y_m), self.cfg.agent.nav_speed_mps,
                                      self.obstacles)
         delta = np.array([goal.x_m, goal.y_m]) - self.position
-        dist = float(np.linalg.norm(delta))
+        dist = math.hypot(*delta)
         if dist < 1e-9:
             return np.zeros(2)
         out: FloatArray = delta / dist * min(self.cfg.agent.nav_speed_mps, dist)

@@ -9,6 +9,7 @@ its own state.
 from __future__ import annotations
 
 import logging
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -127,7 +128,7 @@ class RealmControl:
         # u_c only nudges: near walls 1 / (lambda2 - lambda2_min)^2 can be large and would
         # override the navigation (robots dithered in place in a 2.5 m maze corridor).
         push = a.k_c * u_c if trusted else np.zeros(2)
-        norm = float(np.linalg.norm(push))
+        norm = math.hypot(*push)
         if norm > a.uc_max_mps:
             push = push * (a.uc_max_mps / norm)
         u = combine_command(push, u_n, 1.0, 1.0, self.node.cfg.robots.u_max_mps)
@@ -159,7 +160,7 @@ class RealmControl:
         others = list(near.values())
         u_n = slide_past(p, u_n, near, self.node.obstacles, 2 * radius + 0.6, self._slide_sides)
         self._slide_sides = {j: v for j, v in self._slide_sides.items()
-                             if j in near and np.linalg.norm(near[j] - p) < 2 * radius + 0.6 + SLIDE_RAMP_M + 0.1}
+                             if j in near and math.hypot(*(near[j] - p)) < 2 * radius + 0.6 + SLIDE_RAMP_M + 0.1}
         u_n = u_n + repulsion(p, others, reach_m=2 * radius + 0.5, gain=0.5)
         # A robot the scan sees where no neighbour is heard (frozen, or its state too old to use):
         # go round it as round a neighbour (the node's last cut keeps the gap if this does not).
@@ -244,7 +245,7 @@ class RealmControl:
                 continue
             other = np.array([q.state.x_m, q.state.y_m])
             if edge_breaks(p, p + step, other, self.guard.margin_m, self.node.obstacles, self.guard):
-                d = float(np.linalg.norm(other - p))
+                d = math.hypot(*(other - p))
                 if d < best_d:
                     best, best_d = j, d
         return best
@@ -268,7 +269,7 @@ class RealmControl:
         tree = self._tree_ids(peers)
         for j, q in peers.items():
             other = np.array([q.state.x_m, q.state.y_m])
-            d = float(np.linalg.norm(other - self.node.position))
+            d = math.hypot(*(other - self.node.position))
             keep, clear = self.guard.keep_range_m, TREE_CLEARANCE_M
             if j in tree:
                 keep, clear = keep + PARENT_SLACK_M, 0.02
@@ -328,7 +329,7 @@ class RealmControl:
         if p is None:
             return False
         other = np.array([q.x_m, q.y_m])
-        d = float(np.linalg.norm(other - p))
+        d = math.hypot(*(other - p))
         clear = segment_clearance(self.node.obstacles, p, other)
         return 0.0 < d <= self.guard.keep_range_m and clear >= TREE_CLEARANCE_M
 
@@ -362,7 +363,7 @@ class RealmControl:
         p = self.node.position
         assert p is not None
         delta = parent - p
-        d = float(np.linalg.norm(delta))
+        d = math.hypot(*delta)
         gap = 2 * self.node.cfg.robots.radius_m + CLOSE_UP_M
         if d <= gap:
             return None
@@ -378,7 +379,7 @@ class RealmControl:
         if plan is None or plan.points.shape[0] < 2:
             return None
         target = waypoint(nav.planner, p, plan, self.node.cfg.planner.lookahead_m) - p
-        norm = float(np.linalg.norm(target))
+        norm = math.hypot(*target)
         if norm < 1e-6:
             return None
         step: FloatArray = target / norm * min(speed, norm / self.node.cfg.run.dt_s)
@@ -388,7 +389,7 @@ class RealmControl:
         """The edge to the parent is near the keep range, or its line of sight near the margin."""
         p = self.node.position
         assert p is not None
-        if float(np.linalg.norm(parent - p)) > self.guard.keep_range_m - TIGHT_RANGE_M:
+        if math.hypot(*(parent - p)) > self.guard.keep_range_m - TIGHT_RANGE_M:
             return True
         return segment_clearance(self.node.obstacles, p, parent) < 2 * self.guard.margin_m
 
@@ -413,8 +414,8 @@ class RealmControl:
             if plan is not None and plan.points.shape[0] > 1:
                 target = waypoint(nav.planner, p, plan, self.node.cfg.planner.lookahead_m)
         delta = target - p
-        d = float(np.linalg.norm(delta))
-        if d < 1e-6 or float(np.linalg.norm(goal - p)) < 2 * self.node.cfg.robots.radius_m + CLOSE_UP_M:
+        d = math.hypot(*delta)
+        if d < 1e-6 or math.hypot(*(goal - p)) < 2 * self.node.cfg.robots.radius_m + CLOSE_UP_M:
             return np.zeros(2)
         out: FloatArray = delta / d * min(self.node.cfg.agent.follow_speed_mps, d / self.node.cfg.run.dt_s)
         return out
@@ -462,7 +463,7 @@ class RealmControl:
             return np.zeros(2)
         self.trail_ptr, target = pick
         delta = target - self.node.position
-        d = float(np.linalg.norm(delta))
+        d = math.hypot(*delta)
         speed = min(self.node.cfg.agent.follow_speed_mps, d / self.node.cfg.run.dt_s)
         out: FloatArray = delta / max(d, 1e-9) * speed
         return out

@@ -7,6 +7,7 @@ lambda2 = 0.0 exactly, n = 2 has the closed form lambda2 = 2 A_01, v2 = (1, -1)/
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -119,7 +120,7 @@ def combine_command(u_c: Any, u_n: Any, k_c: float, k_n: float, u_max: float) ->
     nav = finite_array("u_n", u_n, ndim=1, last_dim=c.shape[0])
     u = finite_scalar("k_c", k_c) * c + finite_scalar("k_n", k_n) * nav
     limit = positive_scalar("u_max", u_max)
-    norm = float(np.linalg.norm(u))
+    norm = math.hypot(*u)
     if norm > limit:
         # A hair under the limit: limit / norm rounded up would leave |u| one ulp above U_max,
         # which the sim counts as a clipped (too fast) command (measured: 201 in one demo).

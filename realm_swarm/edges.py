@@ -11,6 +11,7 @@ frame would drag the occluders along with i and point the wrong way at corners.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -135,7 +136,7 @@ def edge_row(
     slopes = [dgstar[k] * unit[k] for k in range(m)]
     if obstacle is not None:
         p_obs = finite_array("obstacle", obstacle, ndim=1, last_dim=dim)
-        d_obs = float(np.linalg.norm(q_i - p_obs))
+        d_obs = math.hypot(*(q_i - p_obs))
         if d_obs == 0.0:
             raise ValueError("obstacle: coincides with the robot's position")
         g_obs, dg_obs = gamma_star(d_obs, params.coll_min_m, params.coll_max_m, params.k_gamma)
@@ -227,7 +228,7 @@ def adjacency_matrix(robots: list[RobotSnapshot], params: EdgeParams) -> tuple[F
         g = gamma_star(d[hears], params.coll_min_m, params.coll_max_m, params.k_gamma)[0]
         gammas[i] = float(np.prod(g))
         if r.obstacle is not None:
-            d_obs = float(np.linalg.norm(pos[i] - r.obstacle))
+            d_obs = math.hypot(*(pos[i] - r.obstacle))
             gammas[i] *= float(gamma_star(d_obs, params.coll_min_m, params.coll_max_m, params.k_gamma)[0])
     weights = np.zeros((n, n))
     grads = np.zeros((n, n, dim))

@@ -41,9 +41,11 @@ _RESULT_SIZE = struct.calcsize(_RESULT_FORMAT)
 
 
 _PARSED_CACHE = 256
-"""Distinct packed results / weight rows a decoder remembers (``_parse_results``, ``_parse_row``)."""
+"""Distinct packed results / weight rows / tables a decoder remembers (``_parse_results``, ``_parse_row``,
+``_parse_table``)."""
 _results_seen: dict[bytes, tuple[PeriodResult, ...]] = {}
 _rows_seen: dict[tuple[bytes, bytes], dict[int, float]] = {}
+_tables_seen: dict[tuple[bytes, bytes], dict[int, Terms]] = {}
 
 
 def _remember(cache: dict[Any, Any], raw: Any, value: Any) -> None:
@@ -92,6 +94,29 @@ def vars_from_wire(k: str, d: Any) -> EstimatorVars:
     if not isinstance(d, dict):
         raise DecodeError(f"{k}: expected a map")
     raw_ids, raw_terms = d.get("table_ids"), d.get("table_terms")
+    hit = _tables_seen.get((raw_ids, raw_terms)) if type(raw_ids) is bytes and type(raw_terms) is bytes else None
+    table = dict(hit) if hit is not None else _parse_table(k, raw_ids, raw_terms)
+    return EstimatorVars(
+        get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
+        get_int(k, d, "epoch", 0, 2**62),
+        get_int(k, d, "round", 0, 2**62),
+        get_float(k, d, "x", -1e150, 1e150),
+        table,
+        _parse_row(k, d.get("row")),
+        _optional_int(k, d, "gen"),
+        _optional_int(k, d, "table_period"),
+        _optional_int(k, d, "table_gen"),
+        _parse_results(k, d.get("results")),
+    )
+
+
+def _parse_table(k: str, raw_ids: Any, raw_terms: Any) -> dict[int, Terms]:
+    """The flooded snapshot table: uint16 ids and (K, 5) float64 terms, checked; remembered by its bytes.
+
+    A period's table is the same in most rounds and from most neighbours (measured: 7 distinct
+    tables in the 42 estimator messages of a tick, 7 robots), so a table already validated is
+    answered from a small cache (a copy: the receiver's dict is its own).
+    """
     if not isinstance(raw_ids, bytes) or len(raw_ids) % 2 or len(raw_ids) > 2 * MAX_ROBOTS:
         raise DecodeError(f"{k}.table_ids: expected at most {MAX_ROBOTS} uint16 ids")
     n = len(raw_ids) // 2
@@ -107,18 +132,8 @@ def vars_from_wire(k: str, d: Any) -> EstimatorVars:
         raise DecodeError(
             f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
     table: dict[int, Terms] = {i: flat[5 * r:5 * r + 5] for r, i in enumerate(ids)}
-    return EstimatorVars(
-        get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
-        get_int(k, d, "epoch", 0, 2**62),
-        get_int(k, d, "round", 0, 2**62),
-        get_float(k, d, "x", -1e150, 1e150),
-        table,
-        _parse_row(k, d.get("row")),
-        _optional_int(k, d, "gen"),
-        _optional_int(k, d, "table_period"),
-        _optional_int(k, d, "table_gen"),
-        _parse_results(k, d.get("results")),
-    )
+    _remember(_tables_seen, (raw_ids, raw_terms), table)
+    return dict(table)
 
 
 def _terms_in_range(flat: tuple[float, ...]) -> bool:

@@ -23,6 +23,7 @@ Pure functions and small records, no I/O; ``agents.node`` wires them to messages
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -214,9 +215,8 @@ def guard_step(
     def why_not(scale: float) -> str:
         p_next = position + scale * step
         for q in others:
-            if np.linalg.norm(p_next - q) < 2 * radius_m + params.robot_gap_m and np.linalg.norm(
-                p_next - q
-            ) < np.linalg.norm(position - q):
+            gap_next = math.hypot(*(p_next - q))
+            if gap_next < 2 * radius_m + params.robot_gap_m and gap_next < math.hypot(*(position - q)):
                 return "robot gap"
         if obstacles.shape[0]:
             d_next = float(np.linalg.norm(obstacles - p_next, axis=1).min())
@@ -261,8 +261,8 @@ def edge_breaks(position: FloatArray, p_next: FloatArray, q: FloatArray, margin_
 
     Reasons: "range" or "line of sight" (clearance below ``margin_m`` [m] and shrinking).
     """
-    now = float(np.linalg.norm(q - position))
-    after = float(np.linalg.norm(q - p_next))
+    now = math.hypot(*(q - position))
+    after = math.hypot(*(q - p_next))
     if after > params.keep_range_m and after > now:
         return "range"
     # An obstacle on the new segment p'-q would be hit by some beam from p, so it is
@@ -284,7 +284,7 @@ def repulsion(position: FloatArray, others: list[FloatArray], reach_m: float, ga
     out = np.zeros(2)
     for q in others:
         d = position - q
-        dist = float(np.linalg.norm(d))
+        dist = math.hypot(*d)
         if 1e-9 < dist < reach_m:
             out += gain * (1.0 - dist / reach_m) * d / dist
     return out
@@ -310,13 +310,13 @@ def slide_past(
     distributed and centralized demo runs a full step apart at tick 3). Other velocities pass
     unchanged.
     """
-    speed = float(np.linalg.norm(u))
+    speed = math.hypot(*u)
     if speed < 1e-9:
         return u
     best = None
     for j, q in others.items():
         d = q - position
-        dist = float(np.linalg.norm(d))
+        dist = math.hypot(*d)
         if 1e-9 < dist < reach_m + ramp_m and float(u @ d) > 0.0 and (best is None or dist < best[1]):
             best = (j, dist, d / dist)
     if best is None:
@@ -334,7 +334,7 @@ def slide_past(
             sign = 1.0 if plus >= minus else -1.0
         sides[j] = sign
     tangential = u - float(u @ e) * e
-    slid = tangential + sides[j] * max(speed - float(np.linalg.norm(tangential)), 0.0) * side
+    slid = tangential + sides[j] * max(speed - math.hypot(*tangential), 0.0) * side
     w = 1.0 if dist <= reach_m else max(0.0, (reach_m + ramp_m - dist) / max(ramp_m, 1e-9))
     out: FloatArray = u + w * (slid - u)
     return out

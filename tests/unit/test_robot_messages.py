@@ -153,6 +153,21 @@ def test_flooded_results_and_rows_decoded_again_are_equal_and_not_shared():
         Est.from_bytes(msgpack.packb(dict(raw, row=shifted)))
 
 
+def test_a_flooded_table_decoded_again_is_equal_and_not_shared_and_a_changed_one_is_checked_again():
+    terms = {0: (0.5, 0.25, -0.2, 0.3, 2.0), 3: (-0.25, 0.0625, 0.1, 0.2, 1.5)}
+    payload = Est(EstimatorVars(3, 1, 42, -0.25, dict(terms))).to_bytes()
+    first = Est.from_bytes(payload).vars
+    first.table[0] = (9.0,) * 5  # a receiver that changes what it got does not change what the next one gets
+    del first.table[3]
+    assert Est.from_bytes(payload).vars.table == terms
+    raw = msgpack.unpackb(payload)
+    bad = bytearray(raw["table_terms"])
+    bad[8:16] = np.array([-1.0]).tobytes()  # x^2 of robot 0 below zero, the ids as before
+    with pytest.raises(DecodeError, match="outside its range"):
+        Est.from_bytes(msgpack.packb(dict(raw, table_terms=bytes(bad))))
+    assert Est.from_bytes(payload).vars.table == terms
+
+
 def test_state_carries_estimator_variables_for_the_pipelined_exchange():
     region = VisibleRegion.from_scan(np.full(36, 5.0), np.linspace(-np.pi, np.pi, 36, endpoint=False), 10.0, 150.0)
     v = EstimatorVars(2, 7, 11, 0.5, {2: (0.5, 0.25, 0.1, 0.2, 1.0), 0: (-0.1, 0.01, 0.0, 0.0, 2.0)})
