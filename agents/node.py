@@ -628,7 +628,12 @@ class AgentNode:
             return
         slot = self.slot
         if self.exploring and (slot is None or slot.reached_at_s is None):
-            picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in self._records() if r.has(HAS_TARGET)]
+            records = self._records()
+            picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in records if r.has(HAS_TARGET)]
+            dropped = [(r.dropped_x_m, r.dropped_y_m) for r in records
+                       if r.robot != self.robot_id and math.isfinite(r.dropped_x_m) and math.isfinite(r.dropped_y_m)]
+            if self.nav.learn_dropped(dropped):
+                log.debug("robot %d: a teammate gave up a frontier for good; not trying it", self.robot_id)
             mates = np.array([[q.state.x_m, q.state.y_m] for q in self.fresh_peers().values()]).reshape(-1, 2)
             commits = self.cfg.explore.leader_commits and self.role == "leader"
             # realm followers trail the leader, not their own picks: the leader's pick outranks every bid.
@@ -717,8 +722,9 @@ class AgentNode:
         if self.exploring and self.nav is not None and self.nav.explore_done(self.t_s):
             flags |= EXPLORE_DONE
         cost = self.goal_distance()
-        x, y = (goal.x_m, goal.y_m) if goal is not None else (float("nan"), float("nan"))
-        self.team.put(Record(self.robot_id, max(self.tick, 0), x, y, float(min(cost, 1e7)), flags))
+        x, y = (goal.x_m, goal.y_m) if goal is not None else (math.nan, math.nan)
+        dx, dy = self.nav.dropped if self.nav is not None and self.nav.dropped is not None else (math.nan, math.nan)
+        self.team.put(Record(self.robot_id, max(self.tick, 0), x, y, float(min(cost, 1e7)), flags, dx, dy))
         self.leader = elect(self._records())
         self.leader_known = self.leader_known or self.leader != -1
         return "leader" if self.leader == self.robot_id else "follower"

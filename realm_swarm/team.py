@@ -22,8 +22,8 @@ LEADS = 4
 EXPLORE_DONE = 8
 """The robot's map shows no reachable frontier."""
 
-_RECORD = struct.Struct("<HHqfff")
-"""One packed record: robot, flags, stamp [tick], target x, y [m], cost [m] (24 B)."""
+_RECORD = struct.Struct("<HHqfffff")
+"""One packed record: robot, flags, stamp [tick], target x, y [m], cost [m], dropped x, y [m] (32 B)."""
 MAX_RECORDS = 256
 
 
@@ -40,6 +40,11 @@ class Record(NamedTuple):
     y_m: float = math.nan
     cost_m: float = -1.0
     flags: int = 0
+    dropped_x_m: float = math.nan
+    """The frontier target [m; world] this robot gave up for good most recently (NaN: none): with
+    ``planner.end_clearance_m`` the team tries each of the last narrow frontiers once, not once
+    per robot (``Navigator.give_up``)."""
+    dropped_y_m: float = math.nan
 
     def has(self, flag: int) -> bool:
         """Whether ``flag`` is set."""
@@ -75,8 +80,8 @@ class TeamTable:
         self.records.pop(robot, None)
 
     def to_bytes(self) -> bytes:
-        """Packed records (little-endian; 24 B each)."""
-        return b"".join(_RECORD.pack(r.robot, r.flags, r.stamp, r.x_m, r.y_m, r.cost_m)
+        """Packed records (little-endian; 32 B each)."""
+        return b"".join(_RECORD.pack(r.robot, r.flags, r.stamp, r.x_m, r.y_m, r.cost_m, r.dropped_x_m, r.dropped_y_m)
                         for r in sorted(self.records.values(), key=lambda r: r.robot))
 
 
@@ -89,21 +94,21 @@ def parse_records(raw: object, max_robot: int) -> list[Record]:
     rows = list(_RECORD.iter_unpack(raw))
     if not rows:
         return []
-    robots, flags, stamps, xs, ys, costs = zip(*rows, strict=True)
+    robots, flags, stamps, xs, ys, costs, dxs, dys = zip(*rows, strict=True)
     if len(set(robots)) != len(rows) or max(robots) > max_robot:
         raise ValueError(f"team table: robot ids must be distinct and at most {max_robot}")
     # Column checks (a 16-robot state carries 16 records: a loop per record was a measurable part
     # of decoding it). NaN fails every comparison, so it is told apart explicitly where allowed.
     if min(stamps) < 0 or max(flags) > 15:
         raise ValueError("team table: negative stamp or unknown flags")
-    for name, col in (("x", xs), ("y", ys)):
+    for name, col in (("x", xs), ("y", ys), ("dropped x", dxs), ("dropped y", dys)):
         targets = [v for v in col if v == v]  # NaN: no target
         if targets and not (-1e6 <= min(targets) and max(targets) <= 1e6):
-            raise ValueError(f"team table: {name} must be NaN (no target) or finite within 1e6 m")
+            raise ValueError(f"team table: {name} must be NaN (none) or finite within 1e6 m")
     if not (math.isfinite(sum(costs)) and -1.0 <= min(costs) and max(costs) <= 1e7):
         raise ValueError("team table: cost must be finite in [-1, 1e7] m")
     new = tuple.__new__
-    return [new(Record, (r, s, x, y, c, f)) for r, f, s, x, y, c in rows]
+    return [new(Record, (r, s, x, y, c, f, dx, dy)) for r, f, s, x, y, c, dx, dy in rows]
 
 
 def elect(records: list[Record]) -> int:

@@ -172,3 +172,19 @@ def test_a_replayed_or_older_sequenced_goal_is_refused_and_counted_and_a_retry_i
     assert node.on_goal(Goal(8.0, 5.0)) is None  # plain goals (no seq) are taken as ever
     assert node.on_goal(Goal(8.0, 5.0, 0.0, seq=101)) is None
     assert [s.goal.x_m for s in node.goals] == [5.0, 8.0, 8.0] and node.goals_total == 3
+
+
+def test_a_frontier_given_up_for_good_reaches_every_teammate_through_the_team_table():
+    t = team("explore.enabled=true", "planner.end_clearance_m=0.05")
+    for _ in range(3):
+        t.step()
+    nav = t.nodes[0].nav
+    assert nav is not None
+    nav.squeezed = True  # the end phase: give-ups are for good
+    nav.give_up(13.25, 7.5, t.nodes[0].t_s, 45.0)
+    for _ in range(25):  # flooded hop by hop, learnt at the next replan
+        t.step()
+    for node in t.nodes[1:]:
+        assert node.nav is not None
+        assert any(until == float("inf") and abs(x - 13.25) < 1e-3 and abs(y - 7.5) < 1e-3
+                   for x, y, until in node.nav.visited), node.robot_id

@@ -140,23 +140,32 @@ def test_team_table_keeps_the_newest_record_and_round_trips():
     assert t.records[3].stamp == 12 and 0 not in t.records
     back = parse_records(t.to_bytes(), 1023)
     assert back[0].robot == 3 and back[0].cost_m == 4.0 and back[0].has(HAS_TARGET)
+    assert math.isnan(back[0].dropped_x_m) and math.isnan(back[0].dropped_y_m)  # none given up
+    t.put(Record(3, 13, 1.0, 2.0, 4.0, HAS_TARGET, 7.25, -3.5))
+    back = parse_records(t.to_bytes(), 1023)
+    assert (back[0].dropped_x_m, back[0].dropped_y_m) == (7.25, -3.5)
+
+
+_NONE = (math.nan, math.nan)
 
 
 @pytest.mark.parametrize(("fields", "why"), [
-    ((3, 0, 1, 0.0, 0.0, 1.0, 3, 0, 2, 0.0, 0.0, 1.0), "distinct"),
-    ((2000, 0, 1, 0.0, 0.0, 1.0), "at most 1023"),
-    ((3, 16, 1, 0.0, 0.0, 1.0), "unknown flags"),
-    ((3, 0, -1, 0.0, 0.0, 1.0), "negative stamp"),
-    ((3, 0, 1, math.inf, 0.0, 1.0), "x must be NaN"),
-    ((3, 0, 1, 0.0, 2e6, 1.0), "y must be NaN"),
-    ((3, 0, 1, 0.0, 0.0, math.nan), "cost"),
-    ((3, 0, 1, 0.0, 0.0, -2.0), "cost"),
+    ((3, 0, 1, 0.0, 0.0, 1.0, *_NONE, 3, 0, 2, 0.0, 0.0, 1.0, *_NONE), "distinct"),
+    ((2000, 0, 1, 0.0, 0.0, 1.0, *_NONE), "at most 1023"),
+    ((3, 16, 1, 0.0, 0.0, 1.0, *_NONE), "unknown flags"),
+    ((3, 0, -1, 0.0, 0.0, 1.0, *_NONE), "negative stamp"),
+    ((3, 0, 1, math.inf, 0.0, 1.0, *_NONE), "x must be NaN"),
+    ((3, 0, 1, 0.0, 2e6, 1.0, *_NONE), "y must be NaN"),
+    ((3, 0, 1, 0.0, 0.0, math.nan, *_NONE), "cost"),
+    ((3, 0, 1, 0.0, 0.0, -2.0, *_NONE), "cost"),
+    ((3, 0, 1, 0.0, 0.0, 1.0, math.inf, 0.0), "dropped x must be NaN"),
+    ((3, 0, 1, 0.0, 0.0, 1.0, 0.0, -3e6), "dropped y must be NaN"),
 ])
 def test_team_table_decoder_rejects_bad_records(fields, why):
-    raw = struct.pack("<" + "HHqfff" * (len(fields) // 6), *fields)
+    raw = struct.pack("<" + "HHqfffff" * (len(fields) // 8), *fields)
     with pytest.raises(ValueError, match=why):
         parse_records(raw, 1023)
-    with pytest.raises(ValueError, match="24 bytes"):
+    with pytest.raises(ValueError, match="32 bytes"):
         parse_records(raw + b"x", 1023)
 
 
@@ -314,6 +323,30 @@ def test_a_frontier_given_up_again_is_avoided_twice_as_long_each_time():
     assert nav.give_up(4.3, 4.2, 200.0, 45.0) == 290.0  # the same pocket (moved as the map grew): doubled
     assert nav.give_up(4.1, 4.0, 300.0, 45.0) == 480.0
     assert nav.give_up(9.0, 9.0, 300.0, 45.0) == 345.0  # another one: the plain retry time
+
+
+def test_with_the_end_clearance_a_frontier_one_robot_gave_up_for_good_is_not_tried_by_the_others():
+    from agents.navigator import Navigator
+    from realm_swarm.config import load_config
+    from realm_swarm.mapping import OccupancyMap
+
+    cfg = load_config(None, ["planner.end_clearance_m=0.05"])
+    before = Navigator(cfg, 0, OccupancyMap(SPEC, 0))
+    before.give_up(4.0, 4.0, 100.0, 45.0)
+    assert before.dropped is None  # before the end phase a give-up is for a while only: not told
+    nav, mate = Navigator(cfg, 0, OccupancyMap(SPEC, 0)), Navigator(cfg, 1, OccupancyMap(SPEC, 0))
+    nav.squeezed = True
+    assert nav.give_up(4.0, 4.0, 100.0, 45.0) == math.inf and nav.dropped == (4.0, 4.0)
+    record = parse_records(_packed(Record(0, 5, dropped_x_m=4.0, dropped_y_m=4.0)), 1023)[0]
+    assert mate.learn_dropped([(record.dropped_x_m, record.dropped_y_m)]) == 1
+    assert mate.learn_dropped([(record.dropped_x_m, record.dropped_y_m)]) == 0  # heard again: known
+    assert (4.0, 4.0, math.inf) in mate.visited
+
+
+def _packed(rec: Record) -> bytes:
+    t = TeamTable()
+    t.put(rec)
+    return t.to_bytes()
 
 
 class _FixedMap:
