@@ -114,17 +114,33 @@ def segment_clearance(obstacles: FloatArray, a: FloatArray, b: FloatArray) -> fl
 def warm_up() -> None:
     """Compile the segment clearance now (numba), not on a robot's first tick."""
     segment_clearance(np.array([[1.0, 1.0]]), np.zeros(2), np.ones(2))
+    any_in_triangle(np.array([[1.0, 1.0]]), np.zeros(2), np.ones(2), np.array([0.0, 2.0]))
 
 
 def any_in_triangle(obstacles: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray) -> bool:
     """Whether some obstacle point lies strictly inside the triangle (a, b, c)."""
     if obstacles.shape[0] == 0:
         return False
-    cross = np.stack([
-        (v1[0] - v0[0]) * (obstacles[:, 1] - v0[1]) - (v1[1] - v0[1]) * (obstacles[:, 0] - v0[0])
-        for v0, v1 in ((a, b), (b, c), (c, a))
-    ])
-    return bool(np.any(np.all(cross > 0, axis=0) | np.all(cross < 0, axis=0)))
+    return bool(_any_in_triangle(np.ascontiguousarray(obstacles, dtype=np.float64), float(a[0]), float(a[1]),
+                                 float(b[0]), float(b[1]), float(c[0]), float(c[1])))
+
+
+@njit(cache=True, nogil=True)
+def _any_in_triangle(points: FloatArray, ax: float, ay: float, bx: float, by: float, cx: float,
+                     cy: float) -> bool:  # pragma: no cover - compiled
+    """Some point strictly on the same side of all three edges (either orientation); compiled.
+
+    The guard asks it for every kept edge at every step scale it tries (six times a tick for a
+    follower in a 16-robot team): numpy's per-call overhead was most of its time.
+    """
+    for k in range(points.shape[0]):
+        px, py = points[k, 0], points[k, 1]
+        c0 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+        c1 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
+        c2 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
+        if (c0 > 0 and c1 > 0 and c2 > 0) or (c0 < 0 and c1 < 0 and c2 < 0):
+            return True
+    return False
 
 
 def move_clearance(obstacles: FloatArray, p: FloatArray, wanted_m: float, hair_m: float = 0.02) -> float:

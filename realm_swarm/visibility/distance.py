@@ -99,6 +99,27 @@ class SingleQueryKernel:
 
 
 @njit(cache=True, nogil=True)
+def visible_single(normals: FloatArray, offsets: FloatArray, q: FloatArray,
+                   two_r: float) -> bool:  # pragma: no cover - compiled
+    """Whether one query q (D,) [m; body frame, not the viewpoint] is outside the flipped hull.
+
+    The same test as ``VisibleRegion.is_visible`` (max_k n_k . q' - b_k > 0, q' the flip of
+    q) in one compiled pass: the guard asks it for every tree neighbour several times a tick.
+    """
+    rho2 = 0.0
+    for d in range(q.shape[0]):
+        rho2 += q[d] * q[d]
+    scale = two_r / np.sqrt(rho2) - 1.0
+    for k in range(normals.shape[0]):
+        dot = 0.0
+        for d in range(q.shape[0]):
+            dot += normals[k, d] * (q[d] * scale)
+        if dot - offsets[k] > 0.0:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
 def _los_single(normals: FloatArray, scaled_normals: FloatArray, scaled_offsets: FloatArray, q: FloatArray,
                 alpha: float, two_r: float, grad: FloatArray) -> float:  # pragma: no cover - compiled
     """``los_distance`` for one query; writes the gradient into ``grad`` (D,), returns the value.
@@ -151,6 +172,7 @@ def _los_single(normals: FloatArray, scaled_normals: FloatArray, scaled_offsets:
 
 
 def warm_up() -> None:
-    """Compile ``_los_single`` now (numba), not on a robot's first control tick."""
+    """Compile ``_los_single`` and ``visible_single`` now (numba), not on a robot's first control tick."""
     normals = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
     SingleQueryKernel(normals, np.full(4, 300.0), 150.0, 1.0).los_distance(np.array([1.0, 0.5]))
+    visible_single(normals, np.full(4, 300.0), np.array([1.0, 0.5]), 300.0)

@@ -220,6 +220,13 @@ class VisibleRegion:
 
     def is_visible(self, q: Any) -> Any:
         """True where q (D,) or (M, D) [m; body frame] is in line of sight."""
+        if isinstance(q, np.ndarray) and q.shape == (self.dim,) and q.dtype == np.float64:
+            values = q.tolist()  # one query, the guard's hot path: one compiled pass
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError("q: contains NaN or inf")
+            if not any(values):
+                raise ValueError("q: a query coincides with the viewpoint, where the flip is undefined")
+            return bool(distance.visible_single(self._kernel.normals, self._contiguous_offsets, q, 2.0 * self.radius))
         rows, single = self._queries(q)
         flipped = spherical_flip(rows, self.radius)
         vis = distance.facet_distances(self.normals, self.offsets, flipped).max(axis=1) > 0.0
@@ -246,6 +253,10 @@ class VisibleRegion:
         rows, single = self._queries(q)
         val, grad = distance.los_distance(self.normals, self.offsets, rows, self.radius, self.lse_alpha)
         return (float(val[0]), grad[0]) if single else (val, grad)
+
+    @cached_property
+    def _contiguous_offsets(self) -> FloatArray:
+        return np.ascontiguousarray(self.offsets, dtype=np.float64)
 
     @cached_property
     def _kernel(self) -> distance.SingleQueryKernel:

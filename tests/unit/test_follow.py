@@ -60,6 +60,17 @@ def test_segment_and_triangle_tests():
     assert any_in_triangle(pts, np.array([0.0, 0.0]), np.array([2.0, 0.0]), np.array([1.0, 1.0]))
     assert not any_in_triangle(pts, np.array([0.0, 0.0]), np.array([2.0, 0.0]), np.array([1.0, -1.0]))
     assert segment_clearance(np.zeros((0, 2)), np.zeros(2), np.ones(2)) == float("inf")
+    # Against the plain sign test on random triangles (either orientation) and points.
+    rng = np.random.default_rng(3)
+    answers = set()
+    for _ in range(300):
+        pts, (a, b, c) = rng.uniform(-3, 3, (20, 2)), rng.uniform(-3, 3, (3, 2))
+        cross = np.stack([(v1[0] - v0[0]) * (pts[:, 1] - v0[1]) - (v1[1] - v0[1]) * (pts[:, 0] - v0[0])
+                          for v0, v1 in ((a, b), (b, c), (c, a))])
+        inside = bool(np.any(np.all(cross > 0, axis=0) | np.all(cross < 0, axis=0)))
+        assert any_in_triangle(pts, a, b, c) is inside
+        answers.add(inside)
+    assert answers == {True, False}
 
 
 def test_follower_takes_the_oldest_visible_reachable_point_and_never_goes_back():

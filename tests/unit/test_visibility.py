@@ -58,6 +58,19 @@ def test_single_query_path_equals_batched_path():
         np.testing.assert_allclose(g, grads[k], rtol=1e-10, atol=1e-12)
 
 
+def test_single_query_visibility_equals_the_batched_answer_and_rejects_what_it_rejects():
+    for seed in range(4):
+        _, _, _, region = scene_region(seed)
+        q = np.random.default_rng(seed).uniform(-11, 11, (400, 2))
+        batched = region.is_visible(q)
+        assert 0 < batched.sum() < q.shape[0]  # both answers occur
+        assert [region.is_visible(row) for row in q] == batched.tolist()
+    with pytest.raises(ValueError, match="NaN"):
+        region.is_visible(np.array([np.nan, 1.0]))
+    with pytest.raises(ValueError, match="viewpoint"):
+        region.is_visible(np.zeros(2))
+
+
 def test_flip_is_an_involution_and_its_jacobian_matches_differences():
     q = np.array([3.0, -2.0, 1.0])
     np.testing.assert_allclose(spherical_flip(spherical_flip(q[None], 150.0), 150.0)[0], q)
