@@ -201,11 +201,18 @@ class AgentNode:
         self.peers[state.robot_id] = _Peer(state, state.visible_region(), state.tick)
         self.team.merge(state.team_records(), skip=self.robot_id)
 
+    def map_news(self, sender: int, chunks: list[tuple[int, int, int, int]]) -> bool:
+        """Whether a delta from ``sender`` with these (owner, row, col, version) chunks holds one newer than ours."""
+        if self.map is None or sender == self.robot_id:
+            return False
+        newer = self.map.newer
+        return any(newer(o, r, c, v) for o, r, c, v in chunks)
+
     def on_map(self, delta: MapDelta) -> None:
         """A neighbour's map delta: take every chunk newer than the one held (bad chunks counted)."""
         if self.map is None or delta.robot_id == self.robot_id:
             return
-        for owner, cr, cc, version, data in delta.blocks():
+        for owner, cr, cc, version, data in delta.blocks(self.map.newer):
             try:
                 self.map.merge_chunk(owner, cr, cc, version, data)
             except ValueError as exc:

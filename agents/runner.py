@@ -106,6 +106,8 @@ class AgentRunner:
         """Messages put again by ``_resend_due``."""
         self.copies = 0
         """Neighbour states received twice (a resend) and dropped."""
+        self.maps_known = 0
+        """Map deltas whose every chunk this robot held already (left compressed: ``MapDelta.peek``)."""
         self._scan_at = 0.0
         """When the pending scan arrived [s, monotonic]."""
         self.links_late = 0
@@ -227,6 +229,10 @@ class AgentRunner:
     def _peer_message(self, key: keys.RobotKey, item: Inbound) -> None:
         """A neighbour's state, estimator round or map delta that got past the radio."""
         if key.topic == "map":
+            sender, chunks = MapDelta.peek(item.payload)
+            if sender == key.robot_id and not self.node.map_news(sender, chunks):
+                self.maps_known += 1  # relayed chunks this robot holds already: not decompressed
+                return
             delta = MapDelta.from_bytes(item.payload)
             if delta.robot_id != key.robot_id:
                 raise DecodeError(f"map from robot {delta.robot_id} on robot {key.robot_id}'s key")
@@ -499,7 +505,8 @@ class AgentRunner:
         subs = f"; peer subscription changes {self.peer_subs.changes}" if self.peer_subs is not None else ""
         return (f"robot {self.me}: {ticks} ticks, received per tick: {per_tick}{subs}; radio {self.node.radio.stats}; "
                 f"replayed goals {self.node.goal_replays}; exchange messages resent {self.resent}, "
-                f"copies dropped {self.copies}; scans that waited for their radio table {self.links_waits} "
+                f"copies dropped {self.copies}; map deltas with nothing new (not decompressed) {self.maps_known}; "
+                f"scans that waited for their radio table {self.links_waits} "
                 f"(ran without it {self.links_late}); superseded before handling: {self._superseded()}")
 
     def _superseded(self) -> str:

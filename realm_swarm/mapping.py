@@ -271,6 +271,10 @@ class OccupancyMap:
         v = self.versions.get(robot)
         return int(v[cr, cc]) if v is not None else 0
 
+    def newer(self, robot: int, cr: int, cc: int, version: int) -> bool:
+        """Whether robot ``robot``'s chunk (cr, cc) at ``version`` is news here (never for the own layer)."""
+        return robot != self.owner and version > self.version(robot, cr, cc)
+
     def merge_chunk(self, robot: int, cr: int, cc: int, version: int, data: bytes) -> bool:
         """Take robot ``robot``'s chunk if it is newer than the one held; True if it was.
 

@@ -11,6 +11,7 @@ import json
 import math
 import struct
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
@@ -187,26 +188,36 @@ class MapDelta:
         return pack(self.KIND, {"robot_id": self.robot_id, "tick": self.tick, "chunks": ids.tobytes(),
                                 "data": self.data})
 
-    def blocks(self) -> list[tuple[int, int, int, int, bytes]]:
-        """(owner, chunk row, chunk col, version, int16 bytes) per chunk."""
+    def blocks(
+        self, wanted: Callable[[int, int, int, int], bool] | None = None
+    ) -> list[tuple[int, int, int, int, bytes]]:
+        """(owner, chunk row, chunk col, version, int16 bytes) per chunk (only those ``wanted`` says yes to)."""
         size = CHUNK * CHUNK * 2
         raw = self.__dict__["_raw"]
-        return [(o, r, c, v, raw[k * size:(k + 1) * size]) for k, (o, r, c, v) in enumerate(self.chunks)]
+        return [(o, r, c, v, raw[k * size:(k + 1) * size]) for k, (o, r, c, v) in enumerate(self.chunks)
+                if wanted is None or wanted(o, r, c, v)]
+
+    @classmethod
+    def peek(cls, payload: bytes) -> tuple[int, list[tuple[int, int, int, int]]]:
+        """The sender and the (owner, chunk row, chunk col, version) list, validated; data not decompressed.
+
+        Chunks are relayed hop by hop, so most of those a robot hears it already holds
+        (measured, 16 robots: 88 % of the chunks received, and every chunk of 49 % of the
+        deltas): the receiver decompresses a delta only if it brings news.
+        """
+        d = unpack(cls.KIND, payload)
+        return get_int(cls.KIND, d, "robot_id", 0, MAX_ROBOTS - 1), _chunk_ids(d)
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> MapDelta:
         """Decode and validate (decompression is bounded by the declared chunk count)."""
         d = unpack(cls.KIND, payload)
         k = cls.KIND
-        raw_ids, data = d.get("chunks"), d.get("data")
-        if not isinstance(raw_ids, bytes) or len(raw_ids) % 32 or len(raw_ids) > 32 * MAX_MAP_CHUNKS:
-            raise DecodeError(f"{k}.chunks: expected at most {MAX_MAP_CHUNKS} int64 (owner, row, col, version)")
-        ids = np.frombuffer(raw_ids, dtype="<i8").reshape(-1, 4)
-        if np.any(ids < 0) or np.any(ids[:, 0] >= MAX_ROBOTS) or np.any(ids[:, 1:3] >= 1 << 20):
-            raise DecodeError(f"{k}.chunks: owner, row, col out of range")
+        chunks = _chunk_ids(d)
+        data = d.get("data")
         if not isinstance(data, bytes):
             raise DecodeError(f"{k}.data: expected bytes")
-        size = ids.shape[0] * CHUNK * CHUNK * 2
+        size = len(chunks) * CHUNK * CHUNK * 2
         inflate = zlib.decompressobj()
         try:
             raw = inflate.decompress(data, size + 1)
@@ -214,13 +225,23 @@ class MapDelta:
             raise DecodeError(f"{k}.data: not zlib data ({exc})") from None
         if len(raw) != size or inflate.unconsumed_tail:
             raise DecodeError(f"{k}.data: {len(raw)} bytes of chunks, expected {size}")
-        msg = cls(get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1), get_int(k, d, "tick", 0, MAX_TICK),
-                  [tuple(int(v) for v in row) for row in ids.tolist()], data)  # type: ignore[misc]
+        msg = cls(get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1), get_int(k, d, "tick", 0, MAX_TICK), chunks, data)
         object.__setattr__(msg, "_raw", raw)
         return msg
 
 
 MAX_MAP_CHUNKS = 4096
+
+
+def _chunk_ids(d: dict[str, Any]) -> list[tuple[int, int, int, int]]:
+    """A map delta's packed (owner, chunk row, chunk col, version) int64 rows, checked."""
+    k, raw_ids = MapDelta.KIND, d.get("chunks")
+    if not isinstance(raw_ids, bytes) or len(raw_ids) % 32 or len(raw_ids) > 32 * MAX_MAP_CHUNKS:
+        raise DecodeError(f"{k}.chunks: expected at most {MAX_MAP_CHUNKS} int64 (owner, row, col, version)")
+    ids = np.frombuffer(raw_ids, dtype="<i8").reshape(-1, 4)
+    if np.any(ids < 0) or np.any(ids[:, 0] >= MAX_ROBOTS) or np.any(ids[:, 1:3] >= 1 << 20):
+        raise DecodeError(f"{k}.chunks: owner, row, col out of range")
+    return [tuple(row) for row in ids.tolist()]
 
 
 @dataclass(frozen=True)

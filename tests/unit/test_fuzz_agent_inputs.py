@@ -123,9 +123,11 @@ def test_fuzz_every_subscribed_key_is_used_or_counted_and_nothing_goes_bad(sampl
     runner = _runner()
     node = runner.node
     def accounted() -> int:
-        """Samples rejected as invalid, dropped by the simulated radio (counted there), or in its delay queue."""
+        """Samples rejected as invalid, dropped by the simulated radio (counted there), or in its delay queue,
+        and map deltas left compressed for bringing nothing new (this robot keeps no map)."""
         r = node.radio.stats
-        return node.invalid_messages + r.lost + r.unlinked + r.no_links_yet + len(node.radio._queue)
+        return (node.invalid_messages + r.lost + r.unlinked + r.no_links_yet + len(node.radio._queue)
+                + runner.maps_known)
 
     for key, kind, payload in samples:
         before, before_tick = accounted(), node.peers[1].state.tick
@@ -269,3 +271,35 @@ def test_a_scan_naming_a_table_of_a_later_tick_is_rejected() -> None:
     assert Scan.from_bytes(_scan(5, links_tick=None)).links_tick is None
     with pytest.raises(DecodeError, match="links_tick"):
         Scan.from_bytes(_scan(5, links_tick=6))
+
+
+def test_a_map_delta_is_decompressed_only_when_it_brings_a_chunk_this_robot_does_not_hold() -> None:
+    import zlib
+
+    from realm_swarm.mapping import CHUNK
+    from realm_swarm.robot_messages import MapDelta
+
+    cfg = load_config(None, [f'run.swarm="{SWARM}"', "robots.count=3", "mapping.enabled=true"])
+    node = AgentNode(cfg, 0, np.random.default_rng(0))
+    node.set_world_box((0.0, 0.0, 20.0, 10.0))
+    runner = AgentRunner(cfg, node, FakeBus())  # type: ignore[arg-type]
+    assert node.map is not None
+    runner.handle(Inbound(keys.sim(SWARM, "links"), Links(1, 0.1, "range+los", (Link(0, 1), Link(0, 2))).to_bytes()))
+    key = keys.robot(SWARM, 2, "map")
+    block = np.full((CHUNK, CHUNK), 7, "<i2").tobytes()
+    runner.handle(Inbound(key, MapDelta.build(2, 3, [(2, 0, 0, 4, block)]).to_bytes()))
+    assert node.map.version(2, 0, 0) == 4 and node.invalid_messages == 0 and runner.maps_known == 0
+    # The same chunk again (relayed by another robot), with a body that would not decompress: not opened.
+    stale = MapDelta(2, 4, [(2, 0, 0, 4)], b"not zlib")
+    runner.handle(Inbound(key, stale.to_bytes()))
+    assert runner.maps_known == 1 and node.invalid_messages == 0 and node.map.version(2, 0, 0) == 4
+    # One chunk in it is news: the whole delta is decoded, and the bad body is rejected and counted.
+    news = MapDelta(2, 5, [(2, 0, 0, 4), (2, 0, 1, 1)], b"not zlib")
+    runner.handle(Inbound(key, news.to_bytes()))
+    assert node.invalid_messages == 1 and node.map.version(2, 0, 1) == 0
+    good = MapDelta(2, 6, [(2, 0, 0, 4), (2, 0, 1, 1)], zlib.compress(block + block))
+    runner.handle(Inbound(key, good.to_bytes()))
+    assert node.map.version(2, 0, 1) == 1 and runner.maps_known == 1
+    # A header that does not parse is rejected before anything else.
+    runner.handle(Inbound(key, MapDelta(2, 7, [(2, -1, 0, 1)], b"").to_bytes()))
+    assert node.invalid_messages == 2

@@ -156,6 +156,10 @@ def test_map_delta_decoder_rejects_malformed_payloads():
     msg = MapDelta.build(2, 5, [(2, 0, 0, 1, np.zeros((CHUNK, CHUNK), "<i2").tobytes())])
     back = MapDelta.from_bytes(msg.to_bytes())
     assert back.chunks == [(2, 0, 0, 1)] and back.blocks()[0][4] == msg.blocks()[0][4]
+    assert MapDelta.peek(msg.to_bytes()) == (2, [(2, 0, 0, 1)])
+    assert back.blocks(lambda o, r, c, v: False) == []
+    with pytest.raises(DecodeError, match="out of range"):
+        MapDelta.peek(MapDelta(2, 5, [(2, 0, -3, 1)], msg.data).to_bytes())
     liar = MapDelta(2, 5, [(2, 0, 0, 1), (2, 0, 1, 1)], msg.data)  # declares two chunks, carries one
     with pytest.raises(DecodeError, match="expected"):
         MapDelta.from_bytes(liar.to_bytes())
