@@ -127,6 +127,8 @@ class AgentNode:
         self.frontiers_reached = 0
         self._progress: tuple[float, float, float, float] | None = None
         """(best path cost to the goal [m], sim time [s], robot x, y [m]) when progress was last made."""
+        self._progress_known = -1
+        """Known cells of the own map when progress was last made (end phase only; -1: not counted)."""
         self.yield_until_s = -1.0
         """A stalled leader stands down until then (another robot with a target leads)."""
         self.stalls = 0
@@ -678,12 +680,21 @@ class AgentNode:
             self._progress = None
             return
         # A frontier target moves as the map grows (it recedes while the robot drives at it),
-        # so driving counts as progress too: 1 m from where the clock started.
+        # so driving counts as progress too: 1 m from where the clock started. In the end phase
+        # (``planner.end_clearance_m``) new ground on the map counts instead: in front of a passage
+        # that read open and closed by turns, a leader went back and forth more than 1 m for
+        # 1600 s, never stalled and never gave its frontier up (measured, Willow seed 3).
         assert self.position is not None
-        moved = self._progress is not None and math.hypot(self.position[0] - self._progress[2],
-                                                          self.position[1] - self._progress[3]) > 1.0
-        if self._progress is None or moved or cost < self._progress[0] - a.stall_m:
+        known = -1
+        if self.nav is not None and self.nav.squeezed and self.map is not None:
+            known = int(np.count_nonzero(self.map.known()))
+            advanced = self._progress is not None and known >= self._progress_known + END_PROGRESS_CELLS
+        else:
+            advanced = self._progress is not None and math.hypot(self.position[0] - self._progress[2],
+                                                                 self.position[1] - self._progress[3]) > 1.0
+        if self._progress is None or advanced or cost < self._progress[0] - a.stall_m:
             self._progress = (cost, self.t_s, float(self.position[0]), float(self.position[1]))
+            self._progress_known = known
             return
         if self.t_s - self._progress[1] < a.stall_s:
             return
@@ -735,6 +746,10 @@ class AgentNode:
         self.leader = elect(self._records())
         self.leader_known = self.leader_known or self.leader != -1
         return "leader" if self.leader == self.robot_id else "follower"
+
+
+END_PROGRESS_CELLS = 25
+"""New known map cells (1 m^2 at 0.2 m) that count as a leader's progress in the end phase."""
 
 
 def _epoch(alive: set[int]) -> int:

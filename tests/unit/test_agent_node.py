@@ -188,3 +188,37 @@ def test_a_frontier_given_up_for_good_reaches_every_teammate_through_the_team_ta
         assert node.nav is not None
         assert any(until == float("inf") and abs(x - 13.25) < 1e-3 and abs(y - 7.5) < 1e-3
                    for x, y, until in node.nav.visited), node.robot_id
+
+
+def _oscillating_leader(squeezed: bool, reveal: bool) -> tuple[int, bool]:
+    """Robot 0 leads to a frontier, going back and forth 1.5 m with no cost gained for 12 s.
+
+    Returns its stalls and whether it gave the frontier up for good.
+    """
+    from agents.node import _GoalSlot
+
+    t = team("explore.enabled=true", "planner.end_clearance_m=0.05", "agent.stall_s=5.0")
+    for _ in range(3):
+        t.step()
+    node = t.nodes[0]
+    assert node.nav is not None and node.map is not None
+    node.nav.squeezed = squeezed
+    node.frontier = _GoalSlot(Goal(15.0, 5.0), frontier=True)
+    node.role = "leader"
+    node.goal_distance = lambda: 9.0  # type: ignore[method-assign]  # the cost never falls
+    unknown = iter(np.argwhere(~node.map.known()))
+    for k in range(120):
+        node.t_s = 100.0 + 0.1 * k
+        node.position = np.array([3.0 + 1.5 * ((k // 10) % 2), 5.0])
+        if reveal and k % 10 == 0:  # the map grows: 30 cells of new ground on each swing
+            for _ in range(30):
+                r, c = next(unknown)
+                node.map.fused[r, c] = -100
+        node._check_progress()
+    return node.stalls, any(abs(x - 15.0) < 1e-9 and until == float("inf") for x, _, until in node.nav.visited)
+
+
+def test_a_leader_going_back_and_forth_in_the_end_phase_stalls_unless_it_sees_new_ground():
+    assert _oscillating_leader(squeezed=False, reveal=False) == (0, False)  # before the end phase: moving counts
+    assert _oscillating_leader(squeezed=True, reveal=False) == (1, True)  # end phase: 5 s without new ground
+    assert _oscillating_leader(squeezed=True, reveal=True) == (0, False)  # ...and new ground is progress
