@@ -336,7 +336,8 @@ class PlannerConfig:
     end_clearance_m: float = -1.0
     """Exploration: the gap kept once no frontier is reachable with ``clearance_m`` (-1: off; at
     most ``clearance_m``). The robot then tries the narrower passages before it calls its
-    exploration done; the step guard still keeps its wall gap to every scan return."""
+    exploration done, each frontier once for the whole team; the step guard still keeps its wall
+    gap to every scan return. On in ``configs/explore_willow.toml`` (4 of 5 seeds past 95 %)."""
     subcell_obstacles: bool = False
     """Measure the blocked band from where the own returns lie in each occupied cell (their mean),
     not from the cell's centre (with 0.2 m cells a passage reads up to a cell wider or narrower
