@@ -50,6 +50,8 @@ class _Cmd:
     v: tuple[float, float]
     yaw_rate: float
     wall_s: float
+    applied: bool = False
+    """Real time: the step was taken once already (``SimRunner.commands``)."""
 
 
 @dataclass
@@ -66,6 +68,8 @@ class SimStats:
     late_robot_ticks: int = 0
     stale_commands: int = 0
     """Real time: robot-ticks whose newest command answered a tick older than agent.stale_s (zero instead)."""
+    spent_commands: int = 0
+    """Real time: robot-ticks whose newest command had been applied already (zero instead of a repeat)."""
     ticks_missed: int = 0
     """Ticks with any of the above (each tick counted once)."""
     tick_ms: list[float] = field(default_factory=list)
@@ -129,7 +133,8 @@ class SimRunner:
         old = self.cmds.get(cmd.robot_id)
         if old is not None and old.tick > cmd.tick:
             return  # a late answer to an older tick never replaces a newer command
-        self.cmds[cmd.robot_id] = _Cmd(cmd.tick, (cmd.vx_mps, cmd.vy_mps), cmd.yaw_rate_rps, time.monotonic())
+        spent = old is not None and old.tick == cmd.tick and old.applied  # a copy of a command taken: not again
+        self.cmds[cmd.robot_id] = _Cmd(cmd.tick, (cmd.vx_mps, cmd.vy_mps), cmd.yaw_rate_rps, time.monotonic(), spent)
 
     def _handle_telemetry(self, item: Inbound) -> None:
         try:
@@ -233,14 +238,21 @@ class SimRunner:
         stale_ticks = max(1, round(self.cfg.agent.stale_s / self.cfg.run.dt_s))
         for i, cmd in self.cmds.items():
             # Real time: fresh by arrival and answering a tick at most agent.stale_s old (a robot resumed
-            # after a freeze sends answers to scans it got before it froze: those are not applied).
+            # after a freeze sends answers to scans it got before it froze: those are not applied),
+            # and applied once. A command is one tick's step, checked by the robot's guard from the
+            # pose it was computed at; a robot running late used to have its last command repeated
+            # every tick until the next one came, steps nobody had checked (measured: robots of an
+            # overloaded 8-robot run met at full speed).
             fresh = (cmd.tick == tick if self.cfg.run.lockstep
                      else now - cmd.wall_s <= CMD_FRESH_S and tick - cmd.tick <= stale_ticks)
             if not self.cfg.run.lockstep and now - cmd.wall_s <= CMD_FRESH_S and not fresh:
                 self.stats.stale_commands += 1
-            if fresh:
+            if fresh and cmd.applied:
+                self.stats.spent_commands += 1
+            elif fresh:
                 v[i] = cmd.v
                 w[i] = cmd.yaw_rate
+                cmd.applied = not self.cfg.run.lockstep
         if self.fleet is not None:
             t_s = tick * self.cfg.run.dt_s
             for i in range(n):
@@ -376,6 +388,7 @@ class SimRunner:
             sim_overruns=self.stats.overruns,
             late_robot_ticks=self.stats.late_robot_ticks,
             stale_commands=self.stats.stale_commands,
+            spent_commands=self.stats.spent_commands,
             speed_clipped=self.sim.counters.speed_clipped,
             sim_tick_ms_p50=float(np.percentile(ticks_ms, 50)),
             sim_tick_ms_p99=float(np.percentile(ticks_ms, 99)),

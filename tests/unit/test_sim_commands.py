@@ -43,8 +43,20 @@ def test_real_time_applies_fresh_commands_and_zeroes_answers_to_old_ticks() -> N
     assert v[0].tolist() == [0.5, 0.0] and v[1].tolist() == [0.0, 0.0]
     assert runner.stats.stale_commands == 1
     runner.cmds[0].wall_s = time.monotonic() - 10.0  # arrived long ago: not applied either
-    v, _ = runner.commands(100)
+    v, _ = runner.commands(101)
     assert v[0].tolist() == [0.0, 0.0]
+
+
+def test_real_time_applies_a_command_once_and_a_robot_running_late_stands_still_meanwhile() -> None:
+    runner = _runner(lockstep=False)
+    _send(runner, 0, 99, 0.5)
+    assert runner.commands(100)[0][0].tolist() == [0.5, 0.0]
+    # No newer command by the next tick: the step was checked once, from the pose it was computed at.
+    assert runner.commands(101)[0][0].tolist() == [0.0, 0.0] and runner.stats.spent_commands == 1
+    _send(runner, 0, 99, 0.5)  # a copy of the same answer is not a new step
+    assert runner.commands(102)[0][0].tolist() == [0.0, 0.0] and runner.stats.spent_commands == 2
+    _send(runner, 0, 101, 0.3)  # the next answer, one tick late: taken
+    assert runner.commands(102)[0][0].tolist() == [0.3, 0.0]
 
 
 def test_lockstep_applies_only_the_answer_to_this_tick() -> None:
