@@ -17,7 +17,7 @@ import numpy as np
 from realm_swarm.arraytypes import BoolArray, FloatArray
 from realm_swarm.config import Config
 from realm_swarm.follow import GuardParams
-from realm_swarm.frontier import Frontier, Pick, choose, frontier_mask, frontiers
+from realm_swarm.frontier import KEEP_M, Frontier, Pick, choose, frontier_mask, frontiers
 from realm_swarm.mapping import OccupancyMap
 from realm_swarm.planner import GridPlanner, Plan, PlannerParams, waypoint
 
@@ -50,6 +50,9 @@ class Navigator:
         """Exploration: (x, y [m], until [s, sim]) frontier targets not to pick again (reached:
         for good; given up after a stall: for ``explore.retry_after_s``, since the team may
         stand elsewhere by then, doubled for each earlier give-up of the same one: ``give_up``)."""
+        self.left: list[tuple[float, float, float]] = []
+        """Exploration: (x, y [m], until [s, sim]) targets this robot switched away from, not to be
+        switched back to before then (``explore.switch_back_s``)."""
         self.dropped: tuple[float, float] | None = None
         """Exploration: the frontier given up for good most recently (told to the team: ``learn_dropped``)."""
         self.no_frontier_since: float | None = None
@@ -169,8 +172,15 @@ class Navigator:
                                         e.min_gain_cells, e.min_depth_m)
                    if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y, until in self.visited if t_s < until)]
         keep = (self.target.x_m, self.target.y_m) if self.target is not None else None
-        self.target = choose(self.robot_id, options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m, keep,
-                             committed=leading, leader=leader)
+        self.left = [(x, y, until) for x, y, until in self.left if t_s < until]
+        # Not back to a target left a moment ago (unless nothing else is left): see ``explore.switch_back_s``.
+        open_ = [f for f in options if all(math.hypot(f.x_m - x, f.y_m - y) > KEEP_M for x, y, _ in self.left)]
+        self.target = choose(self.robot_id, open_ or options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m,
+                             keep, committed=leading, leader=leader)
+        if (keep is not None and self.target is not None and e.switch_back_s > 0.0
+                and math.hypot(self.target.x_m - keep[0], self.target.y_m - keep[1]) > KEEP_M
+                and any(math.hypot(f.x_m - keep[0], f.y_m - keep[1]) <= KEEP_M for f in options)):
+            self.left.append((keep[0], keep[1], t_s + e.switch_back_s))  # left while still a frontier
         self.options = len(options)
         # Done means no reachable frontier at all (every one taken by others is not done).
         if options:

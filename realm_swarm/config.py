@@ -404,6 +404,12 @@ class ExploreConfig:
     gain_cap_m: float = 10.0
     retry_after_s: float = 45.0
     """A frontier given up after a stall may be picked again after this long [s]."""
+    switch_back_s: float = 30.0
+    """A robot that switched from one frontier target to another does not switch back to the one
+    it left for this long [s] while other targets remain (0: off). On the maze map a leader's plan
+    to its target went through a wall piece that its scan saw only while no teammate stood in the
+    way: its pick flipped between two frontiers every replan, it went back and forth, stalled
+    and gave the frontier up, 18 give-ups of the same two frontiers in one run (measured)."""
     done_after_s: float = 3.0
     """A robot reports exploration done after its map shows no reachable frontier this long [s]."""
 
@@ -419,6 +425,7 @@ class ExploreConfig:
         _positive("explore.gain_cap_m", self.gain_cap_m)
         _positive("explore.done_after_s", self.done_after_s, allow_zero=True)
         _positive("explore.retry_after_s", self.retry_after_s, allow_zero=True)
+        _positive("explore.switch_back_s", self.switch_back_s, allow_zero=True)
 
 
 @dataclass(frozen=True)

@@ -418,3 +418,29 @@ def test_obstacle_points_open_a_doorway_the_cell_centres_read_closed_and_close_o
     # Three free cells (y 6.2-6.8 m), reach 0.35 m: the centres read 0.4 m, the faces are 0.31 m away.
     assert _doorway_plan(0.25, range(31, 34), None) is not None
     assert _doorway_plan(0.25, range(31, 34), (6.19, 6.81)) is None
+
+
+def test_a_robot_does_not_switch_back_to_the_frontier_it_just_left():
+    from agents.navigator import Navigator
+    from realm_swarm.config import load_config
+
+    # A corridor along y = 6.4 m from x = 1 m to 11.8 m, unknown past both ends: two frontiers.
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    occ[27, :] = occ[37, :] = True
+    known = np.zeros_like(occ)
+    known[27:38, 5:60] = True
+    base = ["robots.radius_m=0.15", "explore.enabled=true"]
+
+    def picks(switch_back_s: float) -> list[str]:
+        nav = Navigator(load_config(None, [*base, f"explore.switch_back_s={switch_back_s}"]), 0, _FixedMap(occ, known))
+        out = []
+        for tick, (x, t_s) in enumerate([(3.0, 0.0), (10.0, 1.0), (3.0, 2.0), (3.0, 40.0)]):
+            nav.replan(tick * 10, np.array([x, 6.4]), None, explore=(t_s, [], False, -1))
+            assert nav.target is not None
+            out.append("west" if nav.target.x_m < 6.0 else "east")
+        return out
+
+    # The cheaper end flips as the robot goes (a stand-in for a plan that flickers): off, the pick flips back
+    # at once; on, the west end it left waits until the switch-back time has run out.
+    assert picks(0.0) == ["west", "east", "west", "west"]
+    assert picks(30.0) == ["west", "east", "east", "west"]
