@@ -173,14 +173,22 @@ class Navigator:
                    if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y, until in self.visited if t_s < until)]
         keep = (self.target.x_m, self.target.y_m) if self.target is not None else None
         self.left = [(x, y, until) for x, y, until in self.left if t_s < until]
-        # Not back to a target left a moment ago (unless nothing else is left): see ``explore.switch_back_s``.
+
+        def pick(among: list[Frontier]) -> Frontier | None:
+            return choose(self.robot_id, among, picks, e.separation_m, e.gain_per_m, e.gain_cap_m, keep,
+                          committed=leading, leader=leader)
+
+        # Not back to a target left a moment ago while another is to be had: ``explore.switch_back_s``.
         open_ = [f for f in options if all(math.hypot(f.x_m - x, f.y_m - y) > KEEP_M for x, y, _ in self.left)]
-        self.target = choose(self.robot_id, open_ or options, picks, e.separation_m, e.gain_per_m, e.gain_cap_m,
-                             keep, committed=leading, leader=leader)
-        if (keep is not None and self.target is not None and e.switch_back_s > 0.0
-                and math.hypot(self.target.x_m - keep[0], self.target.y_m - keep[1]) > KEEP_M
-                and any(math.hypot(f.x_m - keep[0], f.y_m - keep[1]) <= KEEP_M for f in options)):
-            self.left.append((keep[0], keep[1], t_s + e.switch_back_s))  # left while still a frontier
+        self.target = pick(open_)
+        if self.target is None and len(open_) < len(options):
+            self.target = pick(options)  # every other one is taken or none is left
+        if keep is not None and self.target is not None and e.switch_back_s > 0.0 \
+                and math.hypot(self.target.x_m - keep[0], self.target.y_m - keep[1]) > KEEP_M:
+            # Left while still a frontier and not taken by a teammate's pick: the robot's own change of mind.
+            still = [f for f in options if math.hypot(f.x_m - keep[0], f.y_m - keep[1]) <= KEEP_M]
+            if still and pick(still[:1]) is not None:
+                self.left.append((keep[0], keep[1], t_s + e.switch_back_s))
         self.options = len(options)
         # Done means no reachable frontier at all (every one taken by others is not done).
         if options:
@@ -209,6 +217,12 @@ class Navigator:
     def avoid(self, x_m: float, y_m: float, until_s: float) -> None:
         """Do not pick the frontier at (x, y) [m] again before sim time ``until_s`` [s] (inf: never)."""
         self.visited.append((x_m, y_m, until_s))
+
+    def done_with(self, x_m: float, y_m: float) -> None:
+        """The target at (x, y) [m] is reached and held, or unreachable: never again; the next pick starts afresh."""
+        self.avoid(x_m, y_m, math.inf)
+        self.target = None
+        self.left.clear()  # whatever it turned away from on its way here may be the next best now
 
     def give_up(self, x_m: float, y_m: float, now_s: float, retry_s: float) -> float:
         """Avoid the frontier at (x, y) after a stall: ``retry_s``, doubled for each earlier give-up within 1 m.

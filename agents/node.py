@@ -619,8 +619,7 @@ class AgentNode:
                 self.nav.failures = 0
                 self.nav.next_replan = self.tick  # plan for what comes next now
                 if slot.frontier:
-                    self.nav.avoid(g.x_m, g.y_m, math.inf)
-                    self.nav.target = None
+                    self.nav.done_with(g.x_m, g.y_m)
             if slot.frontier:
                 self.frontier = None
             else:

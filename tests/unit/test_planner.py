@@ -444,3 +444,20 @@ def test_a_robot_does_not_switch_back_to_the_frontier_it_just_left():
     # at once; on, the west end it left waits until the switch-back time has run out.
     assert picks(0.0) == ["west", "east", "west", "west"]
     assert picks(30.0) == ["west", "east", "east", "west"]
+
+    nav = Navigator(load_config(None, base), 0, _FixedMap(occ, known))
+
+    def at(x: float, t_s: float, bids: list[Pick] | None = None) -> Frontier:
+        nav.replan(round(t_s * 10), np.array([x, 6.4]), None, explore=(t_s, bids or [], False, -1))
+        assert nav.target is not None
+        return nav.target
+
+    assert at(3.0, 0.0).x_m < 6.0
+    east = at(10.0, 1.0)
+    assert east.x_m > 6.0 and len(nav.left) == 1  # the west end is left
+    # A teammate with a cheaper bid takes the east end: the west one, left or not, is better than nothing.
+    assert at(3.0, 2.0, [Pick(1, east.x_m, east.y_m, 0.5)]).x_m < 6.0
+    assert len(nav.left) == 1  # ...and the east end, taken from it, is not one it turned away from
+    assert at(10.0, 3.0).x_m > 6.0
+    nav.done_with(east.x_m, east.y_m)  # reached: what it turned away from on the way is fair game again
+    assert nav.left == [] and at(3.0, 4.0).x_m < 6.0

@@ -42,9 +42,10 @@ def test_real_time_applies_fresh_commands_and_zeroes_answers_to_old_ticks() -> N
     v, _ = runner.commands(100)
     assert v[0].tolist() == [0.5, 0.0] and v[1].tolist() == [0.0, 0.0]
     assert runner.stats.stale_commands == 1
-    runner.cmds[0].wall_s = time.monotonic() - 10.0  # arrived long ago: not applied either
+    _send(runner, 0, 100, 0.4)  # a new answer, not applied yet ...
+    runner.cmds[0].wall_s = time.monotonic() - 10.0  # ... but it arrived long ago: not applied either
     v, _ = runner.commands(101)
-    assert v[0].tolist() == [0.0, 0.0]
+    assert v[0].tolist() == [0.0, 0.0] and runner.stats.spent_commands == 0
 
 
 def test_real_time_applies_a_command_once_and_a_robot_running_late_stands_still_meanwhile() -> None:
