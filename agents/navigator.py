@@ -58,6 +58,16 @@ class Navigator:
         self.no_frontier_since: float | None = None
         self.squeezed = False
         """Exploration: the planner reads the map with ``planner.end_clearance_m`` (``_squeeze``)."""
+        plan = cfg.planner
+        self.stages: list[tuple[float, float]] = []
+        """(clearance, scan gap) [m] of the end phase's stages still to come (``_squeeze``)."""
+        if plan.end_clearance_m >= 0.0:
+            self.stages.append((plan.end_clearance_m, GuardParams().wall_gap_m))
+            if plan.last_clearance_m >= 0.0:
+                gap = plan.last_scan_gap_m if plan.last_scan_gap_m >= 0.0 else GuardParams().wall_gap_m
+                self.stages.append((plan.last_clearance_m, gap))
+        self.last_stage = False
+        """In the last stage of two (``planner.last_clearance_m``)."""
         self.options = 0
         """Reachable frontier clusters at the last pick."""
         self.plan_ms = 0.0
@@ -198,20 +208,30 @@ class Navigator:
         return self.target
 
     def _squeeze(self) -> bool:
-        """Switch to ``planner.end_clearance_m`` (once, when exploration would be done); True if it switched now.
+        """Switch to the end phase's next stage (when exploration would be done); True if it switched now.
 
         The map's distances are cell centre to cell centre (0.2 m cells): a doorway a few
         centimetres wider than the robot's disc plus ``clearance_m`` can read closed, and what
         lies behind it stays unseen. On the Willow map one robot alone covered 94.95 % with an
-        end clearance of 0.05 m against 94.29 % without (done at 1310 s against 828 s).
+        end clearance of 0.05 m against 94.29 % without (done at 1310 s against 828 s). The
+        stages: ``planner.end_clearance_m``, then ``planner.last_clearance_m`` with
+        ``planner.last_scan_gap_m``.
         """
-        end = self.cfg.planner.end_clearance_m
-        if end < 0.0 or self.squeezed:
+        if not self.stages:
             return False
+        clearance, gap = self.stages.pop(0)
+        if self.squeezed:
+            # The last stage opens passages the first read shut: every target avoided for good so
+            # far (given up, or reached, if it is still a frontier) may be picked once more, and
+            # only this stage's give-ups count from now on.
+            self.last_stage = True
+            self.visited = [v for v in self.visited if v[2] != math.inf]
+            self.dropped = None
         self.squeezed = True
-        self.planner.params = dataclasses.replace(self.planner.params, clearance_m=end)
-        log.info("robot %d: no frontier left with clearance %.2f m; trying %.2f m", self.robot_id,
-                 self.cfg.planner.clearance_m, end)
+        before = self.planner.params
+        self.planner.params = dataclasses.replace(before, clearance_m=clearance, scan_gap_m=gap)
+        log.info("robot %d: no frontier left with clearance %.2f m (%.2f m to its scan returns); "
+                 "trying %.2f m (%.2f m)", self.robot_id, before.clearance_m, before.scan_gap_m, clearance, gap)
         return True
 
     def avoid(self, x_m: float, y_m: float, until_s: float) -> None:
@@ -246,7 +266,8 @@ class Navigator:
 
         With ``planner.end_clearance_m`` each robot used to try every narrow frontier itself: on
         the Willow map, one team run tried 50 of them 130 times, one 8 times (measured), while
-        coverage stayed flat for its last 300 s.
+        coverage stayed flat for its last 300 s. In the last stage the caller passes only the
+        give-ups of teammates in that stage too.
         """
         new = 0
         for x_m, y_m in points:

@@ -39,7 +39,7 @@ from realm_swarm.mapping import GridSpec, OccupancyMap
 from realm_swarm.messages import CmdVel, Links, Odom, Scan
 from realm_swarm.radio import RadioFilter
 from realm_swarm.robot_messages import Est, Goal, MapDelta, Role, State, Telemetry
-from realm_swarm.team import EXPLORE_DONE, HAS_TARGET, HOLDING, LEADS, Record, TeamTable, elect
+from realm_swarm.team import EXPLORE_DONE, HAS_TARGET, HOLDING, LAST_STAGE, LEADS, Record, TeamTable, elect
 from realm_swarm.visibility import VisibleRegion
 
 log = logging.getLogger("realm.agent")
@@ -639,7 +639,8 @@ class AgentNode:
             records = self._records()
             picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in records if r.has(HAS_TARGET)]
             dropped = [(r.dropped_x_m, r.dropped_y_m) for r in records
-                       if r.robot != self.robot_id and math.isfinite(r.dropped_x_m) and math.isfinite(r.dropped_y_m)]
+                       if r.robot != self.robot_id and math.isfinite(r.dropped_x_m) and math.isfinite(r.dropped_y_m)
+                       and (r.has(LAST_STAGE) or not self.nav.last_stage)]
             if self.nav.learn_dropped(dropped):
                 log.debug("robot %d: a teammate gave up a frontier for good; not trying it", self.robot_id)
             mates = np.array([[q.state.x_m, q.state.y_m] for q in self.fresh_peers().values()]).reshape(-1, 2)
@@ -738,6 +739,8 @@ class AgentNode:
             flags |= LEADS
         if self.exploring and self.nav is not None and self.nav.explore_done(self.t_s):
             flags |= EXPLORE_DONE
+        if self.nav is not None and self.nav.last_stage:
+            flags |= LAST_STAGE
         cost = self.goal_distance()
         x, y = (goal.x_m, goal.y_m) if goal is not None else (math.nan, math.nan)
         dx, dy = self.nav.dropped if self.nav is not None and self.nav.dropped is not None else (math.nan, math.nan)

@@ -17,8 +17,11 @@ from typing import Any, Literal, get_args, get_origin
 
 from realm_swarm.edges import EdgeParams
 from realm_swarm.faults import FaultsConfig
+from realm_swarm.follow import GuardParams
 from realm_swarm.goal_policy import GoalPolicyConfig
 from realm_swarm.keys import check_swarm
+
+GUARD_WALL_GAP_M = GuardParams().wall_gap_m
 
 
 class ConfigError(ValueError):
@@ -338,6 +341,19 @@ class PlannerConfig:
     most ``clearance_m``). The robot then tries the narrower passages before it calls its
     exploration done, each frontier once for the whole team; the step guard still keeps its wall
     gap to every scan return. On in ``configs/explore_willow.toml`` (4 of 5 seeds past 95 %)."""
+    last_clearance_m: float = -1.0
+    """Exploration: a last stage, once no frontier is left with ``end_clearance_m`` either (-1: off;
+    at most ``end_clearance_m``): the map is read again with this clearance and the own scan
+    returns with ``last_scan_gap_m``, and each frontier that opens is tried once by the team. A
+    stage of its own, not a smaller end clearance: tried straight away, 0 m let the planner take
+    shortcuts the guard does not pass and the team gave up for good frontiers that 0.05 m reached
+    the long way round (Willow seed 4: 94.26 % against 94.99 %)."""
+    last_scan_gap_m: float = -1.0
+    """The gap to the own latest scan returns below which a cell is blocked in the last stage (-1:
+    the step guard's wall gap, 0.08 m; else at most that). A cell is blocked when its centre is that
+    close; with 0.2 m cells a 0.75 m doorway whose cell centres all lie 0.25 m from a jamb reads
+    shut, though a 0.2 m disc keeps the guard's gap over 0.14 m of it (the Willow map's room at
+    (44.7, 3.4) m). The step guard keeps its own wall gap either way."""
     subcell_obstacles: bool = False
     """Measure the blocked band from where the own returns lie in each occupied cell (their mean),
     not from the cell's centre (with 0.2 m cells a passage reads up to a cell wider or narrower
@@ -366,6 +382,13 @@ class PlannerConfig:
         if self.end_clearance_m != -1.0 and not 0.0 <= self.end_clearance_m <= self.clearance_m:
             raise ConfigError(f"planner.end_clearance_m: must be -1 (off) or in [0, planner.clearance_m = "
                               f"{self.clearance_m}], got {self.end_clearance_m}")
+        if self.last_clearance_m != -1.0 and not (self.end_clearance_m != -1.0
+                                                  and 0.0 <= self.last_clearance_m <= self.end_clearance_m):
+            raise ConfigError(f"planner.last_clearance_m: must be -1 (off) or in [0, planner.end_clearance_m = "
+                              f"{self.end_clearance_m}] with the end clearance on, got {self.last_clearance_m}")
+        if self.last_scan_gap_m != -1.0 and not 0.0 <= self.last_scan_gap_m <= GUARD_WALL_GAP_M:
+            raise ConfigError(f"planner.last_scan_gap_m: must be -1 (the guard's) or in [0, {GUARD_WALL_GAP_M}] "
+                              f"(the step guard's wall gap), got {self.last_scan_gap_m}")
         if not 1.0 <= self.unknown_cost <= 100.0:
             raise ConfigError(f"planner.unknown_cost: must be in [1, 100], got {self.unknown_cost}")
         if not 1 <= self.unreachable_after <= 1000:

@@ -21,6 +21,9 @@ LEADS = 4
 """The robot acts as the leader (it keeps the role until it holds its target: ``elect``)."""
 EXPLORE_DONE = 8
 """The robot's map shows no reachable frontier."""
+LAST_STAGE = 16
+"""The robot reads its map as the end phase's last stage does (``planner.last_clearance_m``): its
+give-up for good counts for teammates in that stage too, a give-up of the stages before does not."""
 
 _RECORD = struct.Struct("<HHqfffff")
 """One packed record: robot, flags, stamp [tick], target x, y [m], cost [m], dropped x, y [m] (32 B)."""
@@ -99,7 +102,7 @@ def parse_records(raw: object, max_robot: int) -> list[Record]:
         raise ValueError(f"team table: robot ids must be distinct and at most {max_robot}")
     # Column checks (a 16-robot state carries 16 records: a loop per record was a measurable part
     # of decoding it). NaN fails every comparison, so it is told apart explicitly where allowed.
-    if min(stamps) < 0 or max(flags) > 15:
+    if min(stamps) < 0 or max(flags) > 31:
         raise ValueError("team table: negative stamp or unknown flags")
     for name, col in (("x", xs), ("y", ys), ("dropped x", dxs), ("dropped y", dys)):
         targets = [v for v in col if v == v]  # NaN: no target

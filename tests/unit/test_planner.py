@@ -152,7 +152,7 @@ _NONE = (math.nan, math.nan)
 @pytest.mark.parametrize(("fields", "why"), [
     ((3, 0, 1, 0.0, 0.0, 1.0, *_NONE, 3, 0, 2, 0.0, 0.0, 1.0, *_NONE), "distinct"),
     ((2000, 0, 1, 0.0, 0.0, 1.0, *_NONE), "at most 1023"),
-    ((3, 16, 1, 0.0, 0.0, 1.0, *_NONE), "unknown flags"),
+    ((3, 32, 1, 0.0, 0.0, 1.0, *_NONE), "unknown flags"),
     ((3, 0, -1, 0.0, 0.0, 1.0, *_NONE), "negative stamp"),
     ((3, 0, 1, math.inf, 0.0, 1.0, *_NONE), "x must be NaN"),
     ((3, 0, 1, 0.0, 2e6, 1.0, *_NONE), "y must be NaN"),
@@ -388,6 +388,49 @@ def test_with_an_end_clearance_the_robot_tries_a_narrower_gap_before_it_calls_ex
     assert results[-1.0] is None
     target = results[0.0]
     assert target is not None and target.x_m > 6.2  # through the gap at the robot's own radius
+
+
+def test_the_last_stage_opens_a_doorway_whose_cell_centres_all_fall_too_near_a_jamb():
+    from agents.navigator import Navigator
+    from realm_swarm.config import load_config
+
+    # Jambs' returns at y = 6.25 and 6.95 m (0.7 m apart, as the Willow map's room at (44.7, 3.4) m):
+    # a 0.2 m disc keeps the guard's 0.08 m for centres in y 6.53-6.67 m, but the cells' centres
+    # (6.5, 6.7) lie 0.2 m from an occupied cell's and 0.25 m from a jamb. Unknown beyond x = 6.8 m.
+    ys = np.concatenate((np.arange(0.05, 6.26, 0.02), np.arange(6.95, 12.75, 0.02)))
+    returns = np.column_stack((np.full(ys.size, 6.05), ys))
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    cells = SPEC.cell_of(returns)
+    occ[cells[:, 0], cells[:, 1]] = True
+    assert not occ[32:34, 30].any() and occ[31, 30] and occ[34, 30]
+    known = np.zeros_like(occ)
+    known[:, :34] = True
+    base = ["robots.radius_m=0.2", "planner.clearance_m=0.1", "planner.end_clearance_m=0.05", "explore.enabled=true",
+            "explore.done_after_s=1.0"]
+    start = np.array([2.0, 6.6])
+    targets = {}
+    for last in (None, (0.0, -1.0), (0.0, 0.03)):
+        sets = [] if last is None else [f"planner.last_clearance_m={last[0]}", f"planner.last_scan_gap_m={last[1]}"]
+        nav = Navigator(load_config(None, [*base, *sets]), 0, _FixedMap(occ, known))
+        nav.replan(0, start, None, explore=(0.0, [], False, -1), returns=returns)
+        assert nav.target is None and not nav.explore_done(1.0)  # shut at 0.3 m of reach: the end clearance next
+        nav.replan(10, start, None, explore=(1.0, [], False, -1), returns=returns)
+        assert nav.target is None and not nav.last_stage  # shut at 0.25 m too
+        nav.give_up(9.0, 9.0, 1.5, 45.0)  # a give-up for good in the first stage...
+        assert nav.dropped == (9.0, 9.0)
+        assert nav.explore_done(2.0) is (last is None)
+        if last is not None:
+            assert nav.last_stage and nav.dropped is None
+            assert not any(until == math.inf for *_, until in nav.visited)  # ...is tried once more in the last
+            nav.replan(20, start, None, explore=(2.0, [], False, -1), returns=returns)
+        targets[last] = nav.target
+    assert targets[None] is None
+    assert targets[(0.0, -1.0)] is None  # the map reads open without clearance, the returns at 0.28 m do not
+    assert targets[(0.0, 0.03)] is not None and targets[(0.0, 0.03)].x_m > 6.2
+    for bad, why in (("planner.last_scan_gap_m=0.1", "last_scan_gap_m"),
+                     ("planner.last_clearance_m=0.08", "last_clearance_m")):
+        with pytest.raises(ValueError, match=why):
+            load_config(None, [*base, bad])
 
 
 def _doorway_plan(radius_m: float, free_rows: range, faces: tuple[float, float] | None):
