@@ -345,9 +345,9 @@ class PlannerConfig:
     """Exploration: a last stage, once no frontier is left with ``end_clearance_m`` either (-1: off;
     at most ``end_clearance_m``): the map is read again with this clearance and the own scan
     returns with ``last_scan_gap_m``, and each frontier that opens is tried once by the team. A
-    stage of its own, not a smaller end clearance: tried straight away, 0 m let the planner take
-    shortcuts the guard does not pass and the team gave up for good frontiers that 0.05 m reached
-    the long way round (Willow seed 4: 94.26 % against 94.99 %)."""
+    stage of its own, not a smaller end clearance: tried straight away, 0 m took Willow seed 4 to
+    94.26 % against 94.99 % (likely, not traced: shortcuts the guard does not pass, and frontiers
+    given up for good that 0.05 m reached the long way round)."""
     last_scan_gap_m: float = -1.0
     """The gap to the own latest scan returns below which a cell is blocked in the last stage (-1:
     the step guard's wall gap, 0.08 m; else at most that). A cell is blocked when its centre is that
