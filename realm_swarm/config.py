@@ -352,7 +352,7 @@ class PlannerConfig:
     """The gap to the own latest scan returns below which a cell is blocked in the last stage (-1:
     the step guard's wall gap, 0.08 m; else at most that). A cell is blocked when its centre is that
     close; with 0.2 m cells a 0.75 m doorway whose cell centres all lie 0.25 m from a jamb reads
-    shut, though a 0.2 m disc keeps the guard's gap over 0.14 m of it (the Willow map's room at
+    shut, though a robot of 0.2 m radius keeps the guard's gap over 0.14 m of it (the Willow map's room at
     (44.7, 3.4) m). The step guard keeps its own wall gap either way."""
     subcell_obstacles: bool = False
     """Measure the blocked band from where the own returns lie in each occupied cell (their mean),

@@ -395,7 +395,7 @@ def test_the_last_stage_opens_a_doorway_whose_cell_centres_all_fall_too_near_a_j
     from realm_swarm.config import load_config
 
     # Jambs' returns at y = 6.25 and 6.95 m (0.7 m apart, as the Willow map's room at (44.7, 3.4) m):
-    # a 0.2 m disc keeps the guard's 0.08 m for centres in y 6.53-6.67 m, but the cells' centres
+    # a robot of 0.2 m radius keeps the guard's 0.08 m for centres in y 6.53-6.67 m, but the cells' centres
     # (6.5, 6.7) lie 0.2 m from an occupied cell's and 0.25 m from a jamb. Unknown beyond x = 6.8 m.
     ys = np.concatenate((np.arange(0.05, 6.26, 0.02), np.arange(6.95, 12.75, 0.02)))
     returns = np.column_stack((np.full(ys.size, 6.05), ys))
