@@ -74,7 +74,7 @@ class InProcessTeam:
         live = self.live_nodes()
         for node in live:
             i = node.robot_id
-            node.on_links(Links.from_bytes(links))
+            node.on_links(Links.from_bytes(links, only=i))
             x, y = obs.positions[i]
             node.on_odom(Odom.from_bytes(Odom(i, obs.tick, obs.t_s, float(x), float(y), float(obs.yaws[i])).to_bytes()))
             scan = Scan(i, obs.tick, obs.t_s, float(lidar.angles[0]), 2 * np.pi / lidar.beams, lidar.max_range_m,

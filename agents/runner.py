@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
+from pathlib import Path
 
 import zenoh
 
@@ -26,7 +27,7 @@ from agents import joining, warm
 from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
 from agents.node import AgentNode, node_rng
 from agents.peer_links import PeerSubscriptions
-from realm_swarm import keys
+from realm_swarm import heap, keys
 from realm_swarm.config import Config
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan
 from realm_swarm.robot_messages import Est, Goal, MapDelta, State, Telemetry
@@ -200,7 +201,7 @@ class AgentRunner:
                 self.sim_lockstep = Clock.from_bytes(item.payload).lockstep
                 return
             if item.key.endswith("/sim/links"):
-                self.pending.links = Links.from_bytes(item.payload)
+                self.pending.links = Links.from_bytes(item.payload, only=self.me)
                 self.node.on_links(self.pending.links)
                 if self.peer_subs is not None:
                     self.peer_subs.update(self.pending.links)
@@ -532,6 +533,24 @@ class AgentRunner:
                 self.tick(stop)
 
 
+PROFILE_ENV = "REALM_PROFILE_DIR"
+"""Set to a directory: each robot runs its loop under cProfile and writes ``robot-<id>.prof`` there."""
+
+
+def _run_profiled(runner: AgentRunner, stop: threading.Event, out: Path) -> None:
+    """``runner.run`` under cProfile; the stats are written when it returns or fails."""
+    import cProfile
+
+    profile = cProfile.Profile()
+    profile.enable()
+    try:
+        runner.run(stop)
+    finally:
+        profile.disable()
+        profile.dump_stats(out)
+        log.info("robot %d: profile written to %s", runner.me, out)
+
+
 def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicle_url: str | None = None) -> int:
     """Run robot ``robot_id``; returns the exit code (0 stopped cleanly, 1 failed).
 
@@ -564,7 +583,12 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
         runner = AgentRunner(cfg, node, bus, vehicle)
         log.info("robot %d up in swarm %s", robot_id, cfg.run.swarm)
         log.info("robot %d joined: heard %s", robot_id, joining.await_swarm(runner, stop, cfg.zenoh.join_timeout_s))
-        runner.run(stop)
+        log.debug("robot %d: %d start-up objects frozen", robot_id, heap.freeze_startup_objects())
+        profile_dir = os.environ.get(PROFILE_ENV)
+        if profile_dir:
+            _run_profiled(runner, stop, Path(profile_dir) / f"robot-{robot_id}.prof")
+        else:
+            runner.run(stop)
         return 0
     except joining.IsolatedError as exc:
         log.error("%s", exc)

@@ -259,13 +259,21 @@ class Links:
         return pack(self.KIND, d)
 
     @classmethod
-    def from_bytes(cls, payload: bytes) -> Links:
-        """Decode and validate."""
+    def from_bytes(cls, payload: bytes, only: int | None = None) -> Links:
+        """Decode and validate.
+
+        ``only``: keep just the links of robot ``only`` (what a robot's radio filter reads).
+        Rows between two other robots are skipped unread and unchecked: every robot got the
+        whole table every tick, 120 rows for 16 robots, and checking them all was 5 % of a
+        robot's tick (measured in process, 16 robots).
+        """
         d = unpack(cls.KIND, payload)
         k = cls.KIND
         rows = d.get("links")
         if not isinstance(rows, list) or len(rows) > MAX_ROBOTS * 64:
             raise DecodeError(f"{k}.links: expected a list of at most {MAX_ROBOTS * 64} links")
+        if only is not None:
+            rows = [row for row in rows if type(row) is not list or len(row) < 2 or only in (row[0], row[1])]
         links = _links_fast(rows)
         for n, row in enumerate(rows if links is None else ()):
             # Rows without jitter_s come from senders before jitter existed.

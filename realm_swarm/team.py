@@ -63,7 +63,7 @@ class TeamTable:
     def put(self, rec: Record) -> bool:
         """Keep ``rec`` if it is newer than the one held for its robot; True if it was."""
         old = self.records.get(rec.robot)
-        if old is not None and old.stamp >= rec.stamp:
+        if old is rec or (old is not None and old.stamp >= rec.stamp):
             return False
         self.records[rec.robot] = rec
         return True
@@ -88,30 +88,52 @@ class TeamTable:
                         for r in sorted(self.records.values(), key=lambda r: r.robot))
 
 
+_SEEN: dict[bytes, Record] = {}
+"""Records decoded and checked before, by their 32 packed bytes (a flooded table repeats them: most
+records of a 16-robot state were in the teammate's previous state, or in another teammate's)."""
+_SEEN_MAX = 4096
+
+
 def parse_records(raw: object, max_robot: int) -> list[Record]:
-    """Decode a packed table; ValueError naming the problem."""
+    """Decode a packed table; ValueError naming the problem.
+
+    Each record is checked once, the first time its bytes arrive; a repeat is the same
+    ``Record`` object (so ``TeamTable.put`` passes it over by identity).
+    """
     if not isinstance(raw, bytes | bytearray) or len(raw) % _RECORD.size:
         raise ValueError(f"team table: expected packed records of {_RECORD.size} bytes")
     if len(raw) > MAX_RECORDS * _RECORD.size:
         raise ValueError(f"team table: {len(raw) // _RECORD.size} records (at most {MAX_RECORDS})")
-    rows = list(_RECORD.iter_unpack(raw))
-    if not rows:
-        return []
-    robots, flags, stamps, xs, ys, costs, dxs, dys = zip(*rows, strict=True)
-    if len(set(robots)) != len(rows) or max(robots) > max_robot:
+    data = bytes(raw)
+    size = _RECORD.size
+    seen = _SEEN
+    out = []
+    for k in range(0, len(data), size):
+        chunk = data[k:k + size]
+        rec = seen.get(chunk)
+        if rec is None:
+            rec = _checked(chunk)
+            if len(seen) >= _SEEN_MAX:
+                seen.clear()
+            seen[chunk] = rec
+        out.append(rec)
+    robots = {r[0] for r in out}
+    if len(robots) != len(out) or (out and max(robots) > max_robot):
         raise ValueError(f"team table: robot ids must be distinct and at most {max_robot}")
-    # Column checks (a 16-robot state carries 16 records: a loop per record was a measurable part
-    # of decoding it). NaN fails every comparison, so it is told apart explicitly where allowed.
-    if min(stamps) < 0 or max(flags) > 31:
+    return out
+
+
+def _checked(chunk: bytes) -> Record:
+    """One packed record, checked (NaN fails every comparison, so it is told apart where allowed)."""
+    r, f, st, x, y, c, dx, dy = _RECORD.unpack(chunk)
+    if st < 0 or f > 31:
         raise ValueError("team table: negative stamp or unknown flags")
-    for name, col in (("x", xs), ("y", ys), ("dropped x", dxs), ("dropped y", dys)):
-        targets = [v for v in col if v == v]  # NaN: no target
-        if targets and not (-1e6 <= min(targets) and max(targets) <= 1e6):
+    for name, v in (("x", x), ("y", y), ("dropped x", dx), ("dropped y", dy)):
+        if v == v and not -1e6 <= v <= 1e6:  # NaN: no target
             raise ValueError(f"team table: {name} must be NaN (none) or finite within 1e6 m")
-    if not (math.isfinite(sum(costs)) and -1.0 <= min(costs) and max(costs) <= 1e7):
+    if not -1.0 <= c <= 1e7:  # NaN and inf fail
         raise ValueError("team table: cost must be finite in [-1, 1e7] m")
-    new = tuple.__new__
-    return [new(Record, (r, s, x, y, c, f, dx, dy)) for r, f, s, x, y, c, dx, dy in rows]
+    return tuple.__new__(Record, (r, st, x, y, c, f, dx, dy))
 
 
 def elect(records: list[Record]) -> int:

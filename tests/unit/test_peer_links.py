@@ -88,3 +88,17 @@ def test_links_forming_round_trips_and_is_validated() -> None:
         payload = pack("links", {"tick": 1, "t_s": 0.1, "model": "range", "links": [], "forming": bad})
         with pytest.raises(DecodeError, match=r"links\.forming"):
             Links.from_bytes(payload)
+
+
+def test_a_robot_decodes_only_its_own_links_and_still_rejects_its_bad_rows() -> None:
+    table = Links(7, 0.7, "range", (Link(0, 1, 0.1), Link(1, 2), Link(2, 3, 0.0, 0.05), Link(0, 3)))
+    mine = Links.from_bytes(table.to_bytes(), only=3)
+    assert mine.links == (Link(2, 3, 0.0, 0.05), Link(0, 3))
+    assert (mine.tick, mine.t_s, mine.model) == (7, 0.7, "range")
+    assert Links.from_bytes(table.to_bytes(), only=9).links == ()
+    # A row naming robot 3 is checked as before; garbage that is no row at all is never skipped.
+    for rows in ([[3, 1, 2.0, 0.0]], [[1, 3, 0.0, float("nan")]], [[3, 3, 0.0, 0.0]], [[True, 3, 0.0, 0.0]],
+                 ["x"], [[3]]):
+        payload = pack("links", {"tick": 1, "t_s": 0.1, "model": "range", "links": [[0, 1, 0.0, 0.0], *rows]})
+        with pytest.raises(DecodeError, match=r"links"):
+            Links.from_bytes(payload, only=3)
