@@ -22,7 +22,7 @@ def run(
     print_fn(
         f"{'real-time team, office, 10 Hz, leader moving':<46} {'N':>3} {'exchange':>9} {'missed ticks':>13} "
         f"{'late robot-ticks':>16} {'l2 err p50/p95':>15} {'trusted':>8} {'1 tick late':>12} {'CPU/robot':>10} "
-        f"{'B/robot/s':>10} {'step p99 ms':>12}"
+        f"{'running':>8} {'sim':>6} {'B/robot/s':>10} {'step p99 ms':>12}"
     )
     out_rows = []
     for n, exchange in cases:
@@ -47,14 +47,16 @@ def run(
             f"{'launch ' + s.get('status', '?'):<46} {n:>3} {resolved:>9} {s['missed_ticks']:>6}/{ticks:<6} "
             f"{late / (ticks * n):>16.2%} {err_s:>15} {_pct(s.get('trusted_fraction')):>8} "
             f"{_pct(s.get('lambda2_one_tick_late_rel_error_p95')):>12} "
-            f"{cpu if cpu is not None else float('nan'):>10.3f} "
-            f"{s.get('bytes_per_robot_per_s') or 0:>10.0f} {step if step is not None else float('nan'):>12.1f}"
+            f"{cpu if cpu is not None else float('nan'):>10.3f} {_num(s.get('robot_cpu_fraction_running_mean')):>8} "
+            f"{_num(s.get('sim_cpu_fraction_running')):>6} {s.get('bytes_per_robot_per_s') or 0:>10.0f}"
+            f" {step if step is not None else float('nan'):>12.1f}"
         )
         if s.get("error"):
             print_fn(f"  run failed: {s['error']}")
         out_rows.append({"robots": n, "exchange": resolved, **s})
     print_fn("(missed ticks: the sim ran late, or some robot's command for the tick was not in by its end;")
-    print_fn(" CPU/robot includes start-up; l2 err: trusted estimates against lambda2 of the agents' own A_ij;")
+    print_fn(" CPU/robot includes start-up; running (robots) and sim: CPU per wall second from the first tick on;")
+    print_fn(" l2 err: trusted estimates against lambda2 of the agents' own A_ij;")
     print_fn(" trusted: share of robot-ticks with a trusted estimate; 1 tick late: p95 relative error of the")
     print_fn(" exact lambda2 of the previous tick's A_ij against this tick's, the floor of an estimate one tick old;")
     print_fn(" no recorder: it is a viewer's tool, and it costs about 12% of a core in real time)")
@@ -63,3 +65,7 @@ def run(
 
 def _pct(value: object) -> str:
     return f"{value:.1%}" if isinstance(value, float) else "-"
+
+
+def _num(value: object) -> str:
+    return f"{value:.3f}" if isinstance(value, float) else "-"

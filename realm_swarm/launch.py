@@ -12,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
@@ -46,6 +47,29 @@ def cpu_seconds(pid: int) -> float | None:
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@dataclass(frozen=True)
+class _CpuSample:
+    """CPU seconds of the sim and of each robot process at one instant."""
+
+    at: float
+    sim_s: float | None
+    robots_s: dict[int, float | None]
+
+    @classmethod
+    def take(cls, sim_pid: int, robot_pids: dict[int, int]) -> _CpuSample:
+        return cls(time.monotonic(), cpu_seconds(sim_pid), {i: cpu_seconds(p) for i, p in robot_pids.items()})
+
+    def fractions(self, end: _CpuSample) -> tuple[float | None, float | None]:
+        """(mean CPU fraction of a robot process, of the sim) between this sample and ``end``."""
+        span = end.at - self.at
+        if span <= 0.0:
+            return None, None
+        used = [e - b for i, b in self.robots_s.items() if b is not None and (e := end.robots_s.get(i)) is not None]
+        robots = round(sum(used) / len(used) / span, 4) if used else None
+        sim = round((end.sim_s - self.sim_s) / span, 4) if end.sim_s is not None and self.sim_s is not None else None
+        return robots, sim
 
 
 def _stop(proc: subprocess.Popen[bytes], name: str, grace_s: float = GRACE_S) -> None:
@@ -190,6 +214,8 @@ def main(
     rec_cpu: float | None = None
     faults = SignalSchedule.from_config(cfg.faults)
     sim_t: float | None = None
+    running: _CpuSample | None = None
+    latest: _CpuSample | None = None
     try:
         while sim.poll() is None:
             # Scheduled faults go by sim time, read from metrics.jsonl: look often while some are due.
@@ -203,6 +229,9 @@ def main(
                     log.warning("robot %d exited with code %s (see logs/agent%d.out)", i, proc.returncode, i)
             if (rec := tail.last()) is not None:
                 sim_t = float(rec.get("t", 0.0))
+                # Sampled while the sim lives: once it has exited and been reaped its /proc entry is gone.
+                latest = _CpuSample.take(sim.pid, {i: p.pid for i, p in agents.items()})
+                running = running or latest
                 if progress is not None:
                     progress.update(snapshot_from_record(rec, duration, goals_total))
             for due in faults.due(sim_t):
@@ -249,6 +278,10 @@ def main(
     summary["wall_time_s"] = round(elapsed, 3)
     known = [c for c in cpu.values() if c is not None]
     summary["robot_cpu_fraction_mean"] = round(sum(known) / len(known) / elapsed, 4) if known and elapsed else None
+    # The same from the sim's first tick record on: start-up (imports, kernel loads, joining) left out.
+    robots_run, sim_run = running.fractions(latest) if running is not None and latest is not None else (None, None)
+    summary["robot_cpu_fraction_running_mean"] = robots_run
+    summary["sim_cpu_fraction_running"] = sim_run
     # The recorder's CPU [s] (its start-up and its catch-up after SIGINT included) per wall second of the run.
     summary["recorder_cpu_fraction"] = round(rec_cpu / elapsed, 4) if rec_cpu is not None and elapsed else None
     summary["recording"] = "recording.rrd" if recorder is not None and (out / "recording.rrd").exists() else None

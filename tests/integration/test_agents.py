@@ -159,6 +159,8 @@ def test_realm_launch_runs_a_scenario_and_a_sigkilled_robot_is_dropped_by_the_ot
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["ticks"] == 60
     assert summary["robot_exit_codes"]["2"] == -9
+    # CPU from the first tick on, of the robots still running at the end (robot 2's is gone).
+    assert 0.0 < summary["robot_cpu_fraction_running_mean"] < 2.0 and 0.0 < summary["sim_cpu_fraction_running"] < 2.0
     assert [entry["robot"] for entry in summary["robots_lost"]] == [2]
     assert summary["goals_total"] == 1
     assert "connected_fraction" in text and "run directory" in text
