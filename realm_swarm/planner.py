@@ -10,6 +10,7 @@ The robot steers to the farthest point of the path it can reach in a straight li
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass
 
@@ -49,42 +50,15 @@ class PlannerParams:
 
 @njit(cache=True, nogil=True)
 def _dijkstra(cost: np.ndarray, blocked: np.ndarray, r0: int, c0: int) -> np.ndarray:  # pragma: no cover
-    """Path length field [cells x cost] from (r0, c0), 8-connected, no corner cutting; inf where unreachable.
-
-    The queue is a binary heap on two flat arrays ordered by (distance, cell index): it pops in
-    the order ``heapq`` does on (distance, cell) tuples, so the field is the same to the bit
-    (test). Measured here against numba's heapq on tuples: 11.7 -> 9.4 ms on a 200 x 285 grid
-    (the office), 40.9 -> 28.3 ms on 435 x 345.
-    """
+    """Path length field [cells x cost] from (r0, c0), 8-connected, no corner cutting; inf where unreachable."""
     rows, cols = cost.shape
     dist = np.full((rows, cols), np.inf)
     dist[r0, c0] = 0.0
-    # Every cell is pushed at most once per neighbour that lowers it (8), plus the start.
-    keys = np.empty(8 * rows * cols + 1)
-    cells = np.empty(8 * rows * cols + 1, dtype=np.int64)
-    keys[0], cells[0] = 0.0, r0 * cols + c0
-    size = 1
+    heap = [(0.0, r0 * cols + c0)]
     drs = (-1, -1, -1, 0, 0, 1, 1, 1)
     dcs = (-1, 0, 1, -1, 1, -1, 0, 1)
-    while size > 0:
-        d, k = keys[0], cells[0]
-        size -= 1
-        if size > 0:  # the last entry sifts down from the root
-            ld, lk = keys[size], cells[size]
-            i = 0
-            while True:
-                ch = 2 * i + 1
-                if ch >= size:
-                    break
-                right = ch + 1
-                if right < size and (keys[right] < keys[ch] or (keys[right] == keys[ch] and cells[right] < cells[ch])):
-                    ch = right
-                if keys[ch] < ld or (keys[ch] == ld and cells[ch] < lk):
-                    keys[i], cells[i] = keys[ch], cells[ch]
-                    i = ch
-                else:
-                    break
-            keys[i], cells[i] = ld, lk
+    while heap:
+        d, k = heapq.heappop(heap)
         r = k // cols
         c = k % cols
         if d > dist[r, c]:
@@ -101,17 +75,7 @@ def _dijkstra(cost: np.ndarray, blocked: np.ndarray, r0: int, c0: int) -> np.nda
             nd = d + step
             if nd < dist[rr, cc]:
                 dist[rr, cc] = nd
-                kk = rr * cols + cc
-                i = size  # sift up
-                size += 1
-                while i > 0:
-                    p = (i - 1) >> 1
-                    if nd < keys[p] or (nd == keys[p] and kk < cells[p]):
-                        keys[i], cells[i] = keys[p], cells[p]
-                        i = p
-                    else:
-                        break
-                keys[i], cells[i] = nd, kk
+                heapq.heappush(heap, (nd, rr * cols + cc))
     return dist
 
 

@@ -1,4 +1,4 @@
-"""The planner's Dijkstra field against a plain heapq reference."""
+"""The planner's numba-compiled Dijkstra field against a plain Python reference."""
 
 from __future__ import annotations
 
