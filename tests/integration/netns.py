@@ -133,11 +133,16 @@ import socket, sys
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.bind((sys.argv[1], int(sys.argv[2])))
 print("ready", flush=True)
-s.settimeout(1.0)
+# The sender is a fresh interpreter in another namespace: on a loaded machine its first datagram
+# can come seconds after "ready". Wait long for the first one, then stop after a quiet second.
+s.settimeout(float(sys.argv[3]))
 got = set()
 try:
     while True:
-        got.add(s.recv(64))
+        data = s.recv(64)
+        if not data.startswith(b"w"):
+            got.add(data)
+        s.settimeout(1.0)
 except socket.timeout:
     pass
 print(len(got), flush=True)
@@ -146,15 +151,24 @@ print(len(got), flush=True)
 _PROBE_TX = """
 import socket, sys, time
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+# Uncounted warm-up datagrams first, so the neighbour (ARP) lookup, itself lossy, is done before
+# the counted ones: otherwise a lost ARP request drops everything sent in the second it waits.
+for k in range(30):
+    s.sendto(b"w%d" % k, (sys.argv[1], int(sys.argv[2])))
+    time.sleep(0.1)
 for k in range(int(sys.argv[3])):
     s.sendto(str(k).encode(), (sys.argv[1], int(sys.argv[2])))
     time.sleep(0.0002)
 """
 
 
-def measured_loss(src: Host, dst: Host, packets: int = 2000, port: int = 9911) -> float:
-    """The fraction of ``packets`` UDP datagrams sent from ``src`` that ``dst`` did not receive."""
-    rx = subprocess.Popen(dst.command([sys.executable, "-c", _PROBE_RX, dst.address, str(port)]),
+def measured_loss(src: Host, dst: Host, packets: int = 2000, port: int = 9911, first_wait_s: float = 30.0) -> float:
+    """The fraction of ``packets`` UDP datagrams sent from ``src`` that ``dst`` did not receive.
+
+    The receiver waits up to ``first_wait_s`` for the first datagram (the sender's start-up), then
+    stops after a quiet second.
+    """
+    rx = subprocess.Popen(dst.command([sys.executable, "-c", _PROBE_RX, dst.address, str(port), str(first_wait_s)]),
                           stdout=subprocess.PIPE, text=True)
     try:
         assert rx.stdout is not None
@@ -162,7 +176,7 @@ def measured_loss(src: Host, dst: Host, packets: int = 2000, port: int = 9911) -
             raise RuntimeError("the loss probe's receiver did not start")
         subprocess.run(src.command([sys.executable, "-c", _PROBE_TX, dst.address, str(port), str(packets)]),
                        check=True, timeout=60)
-        out, _ = rx.communicate(timeout=30)
+        out, _ = rx.communicate(timeout=first_wait_s + 30)
     finally:
         if rx.poll() is None:
             rx.kill()
