@@ -224,7 +224,7 @@ def _eval(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / ("eval-" + time.strftime("%Y%m%d-%H%M%S"))
     try:
         seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else None
-        table = evaluate.run_suite(Path(args.suite), out, args.variant, seeds)
+        table = evaluate.run_suite(Path(args.suite), out, args.variant, seeds, scenarios=args.scenario)
     except evaluate.SuiteError as exc:
         print(f"realm eval: {exc}", file=sys.stderr)
         return 2
@@ -352,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", help="output directory (default runs/eval-<timestamp>)")
     ev.add_argument("--variant", help="run only these variants, comma-separated (plus the 'alone' baseline)")
     ev.add_argument("--seeds", help="comma-separated seeds instead of the suite's")
+    ev.add_argument("--scenario", help="run only these scenarios, comma-separated")
     ev.set_defaults(func=_eval)
     goal = sub.add_parser("goal", help="send a goal to one robot and print its answer")
     goal.add_argument("robot", type=int)

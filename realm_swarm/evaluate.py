@@ -191,11 +191,22 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int, progress:
 
 
 def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] | None = None,
-              show: bool = True) -> list[dict[str, Any]]:
-    """Run every (scenario, variant, seed) of the suite; write summaries and the table (``show``: progress)."""
+              show: bool = True, scenarios: str | None = None) -> list[dict[str, Any]]:
+    """Run every (scenario, variant, seed) of the suite; write summaries and the table (``show``: progress).
+
+    ``only`` and ``scenarios`` (comma-separated names) keep a part of the suite's variants and scenarios.
+    """
     suite = load_suite(path)
     if seeds:
         suite = Suite(tuple(seeds), suite.ticks, suite.scenarios, suite.variants, suite.baseline)
+    if scenarios is not None:
+        picked = set(scenarios.split(","))
+        missing = picked - {s.name for s in suite.scenarios}
+        if missing:
+            raise SuiteError(f"{path}: no scenario(s) {sorted(missing)} in the suite "
+                             f"(it has {[s.name for s in suite.scenarios]})")
+        suite = Suite(suite.seeds, suite.ticks, tuple(s for s in suite.scenarios if s.name in picked),
+                      suite.variants, suite.baseline)
     rows: list[dict[str, Any]] = []
     auto = (Variant("alone", ("robots.count=1",)),) if suite.baseline == "alone" else ()
     jobs = [(s, v) for s in suite.scenarios for v in (*auto, *suite.variants)]

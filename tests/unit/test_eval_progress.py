@@ -71,3 +71,14 @@ def test_a_scenario_may_cap_its_runs_itself(tmp_path):
     suite.write_text(text.replace("ticks = 3\n", "ticks = 0\n"))
     with pytest.raises(SuiteError, match="scenario tiny: ticks must be a positive integer"):
         load_suite(suite)
+
+
+def test_scenarios_can_be_picked_by_name_and_an_unknown_one_is_named(tmp_path):
+    suite = _suite(tmp_path, "")
+    text = suite.read_text().replace('[[variant]]', '[[scenario]]\nname = "other"\nconfig = "s.toml"\n[[variant]]', 1)
+    suite.write_text(text)
+    table = run_suite(suite, tmp_path / "out", only="free", show=False, scenarios="other")
+    assert [(r["scenario"], r["variant"]) for r in table] == [("other", "alone"), ("other", "free")]
+    assert not (tmp_path / "out" / "tiny").exists()
+    with pytest.raises(SuiteError, match=r"no scenario\(s\) \['nope'\] in the suite \(it has \['tiny', 'other'\]\)"):
+        run_suite(suite, tmp_path / "out2", show=False, scenarios="nope")
