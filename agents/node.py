@@ -27,7 +27,7 @@ import numpy as np
 from agents.navigator import Navigator
 from agents.realm_control import TREE_CLEARANCE_M, RealmControl
 from agents.stale_guard import blocking_peer, silent_peers
-from realm_swarm.arraytypes import FloatArray, Vector
+from realm_swarm.arraytypes import BoolArray, FloatArray, Vector
 from realm_swarm.config import Config
 from realm_swarm.connectivity import combine_command, connectivity_velocity, lambda2_gradient
 from realm_swarm.edges import EdgeRow, Neighbour, edge_row
@@ -115,6 +115,8 @@ class AgentNode:
         self.realm = RealmControl(self)
         # map, planner, team
         self.map: OccupancyMap | None = None
+        self._unmapped: tuple[FloatArray, float, Scan, BoolArray] | None = None
+        """The own scan not yet in the map, with the pose it was taken at (``flush_map``)."""
         self.nav: Navigator | None = None
         self.team = TeamTable()
         self.leader = -1
@@ -174,13 +176,29 @@ class AgentNode:
             self.bodies = self.position + np.column_stack((rb * np.cos(body_angle), rb * np.sin(body_angle)))
             self.realm.trail.record(self.position)
             if self.map is not None:
-                self.map.integrate(self.position, self.yaw, scan.ranges_m, scan.angles_rad, scan.max_range_m, keep)
+                self.flush_map()
+                self._unmapped = (self.position, self.yaw, scan, keep)
         if real.any() and self.position is not None:
             k = int(np.argmin(np.where(real, scan.ranges_m, np.inf)))
             a = scan.angles_rad[k] + self.yaw
             self.nearest_obstacle = self.position + scan.ranges_m[k] * np.array([np.cos(a), np.sin(a)])
         else:
             self.nearest_obstacle = None
+
+    def flush_map(self) -> None:
+        """Integrate the own scan ``on_scan`` left for later, if any.
+
+        The own map takes its scan lazily: everything that reads the map (replanning, the end
+        phase's progress, map deltas in and out) flushes first, so the map it reads is the one
+        an integration inside ``on_scan`` would have given, and a real-time robot integrates
+        after its command is out (``AgentRunner.tick_pipelined``).
+        """
+        pending = self._unmapped
+        if pending is None or self.map is None:
+            return
+        self._unmapped = None
+        position, yaw, scan, keep = pending
+        self.map.integrate(position, yaw, scan.ranges_m, scan.angles_rad, scan.max_range_m, keep)
 
     def on_state(self, state: State) -> None:
         """A neighbour's state (already decoded and admitted by the radio)."""
@@ -207,6 +225,7 @@ class AgentNode:
         """Whether a delta from ``sender`` with these (owner, row, col, version) chunks holds one newer than ours."""
         if self.map is None or sender == self.robot_id:
             return False
+        self.flush_map()
         newer = self.map.newer
         return any(newer(o, r, c, v) for o, r, c, v in chunks)
 
@@ -214,6 +233,7 @@ class AgentNode:
         """A neighbour's map delta: take every chunk newer than the one held (bad chunks counted)."""
         if self.map is None or delta.robot_id == self.robot_id:
             return
+        self.flush_map()
         for owner, cr, cc, version, data in delta.blocks(self.map.newer):
             try:
                 self.map.merge_chunk(owner, cr, cc, version, data)
@@ -225,7 +245,10 @@ class AgentNode:
     def map_msg(self) -> MapDelta | None:
         """This tick's map delta, every ``mapping.share_every_ticks`` ticks (staggered by id), if any news."""
         m = self.cfg.mapping
-        if self.map is None or not self.map.pending or (self.tick + self.robot_id) % m.share_every_ticks:
+        if self.map is None or (self.tick + self.robot_id) % m.share_every_ticks:
+            return None
+        self.flush_map()
+        if not self.map.pending:
             return None
         return MapDelta.build(self.robot_id, max(self.tick, 0), self.map.take_pending(m.max_chunks))
 
@@ -634,6 +657,7 @@ class AgentNode:
         """Replan when due; when exploring, that re-picks the frontier target (not while holding one)."""
         if self.nav is None or self.position is None or not self.nav.due(self.tick):
             return
+        self.flush_map()
         slot = self.slot
         if self.exploring and (slot is None or slot.reached_at_s is None):
             records = self._records()
@@ -687,6 +711,7 @@ class AgentNode:
         assert self.position is not None
         known = -1
         if self.nav is not None and self.nav.squeezed and self.map is not None:
+            self.flush_map()
             known = int(np.count_nonzero(self.map.known()))
             advanced = self._progress is not None and known >= self._progress_known + END_PROGRESS_CELLS
         else:

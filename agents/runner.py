@@ -19,7 +19,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
-from pathlib import Path
 
 import zenoh
 
@@ -27,7 +26,7 @@ from agents import joining, warm
 from agents.mavlink_vehicle import MavlinkVehicle, VehicleError
 from agents.node import AgentNode, node_rng
 from agents.peer_links import PeerSubscriptions
-from realm_swarm import heap, keys
+from realm_swarm import heap, keys, profiling
 from realm_swarm.config import Config
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan
 from realm_swarm.robot_messages import Est, Goal, MapDelta, State, Telemetry
@@ -357,8 +356,9 @@ class AgentRunner:
         """One tick without waiting for this tick's neighbour states: one message out per tick.
 
         Waits at most ``agent.peer_wait_s`` for a linked neighbour's previous-tick state
-        (normally in long before). The state goes out before cmd_vel, so in lockstep it
-        reaches the neighbours before the sim's next scan does.
+        (normally in long before). In lockstep the state goes out before cmd_vel, so it reaches
+        the neighbours before the sim's next scan does; in real time cmd_vel goes first, and the
+        state, the own scan's map update (``AgentNode.flush_map``) and the map delta follow it.
         """
         scan, odom = self.pending.scan, self.pending.odom
         assert scan is not None and odom is not None
@@ -380,11 +380,22 @@ class AgentRunner:
         node.prepare_edges()
         node.pipelined_round()
         cmd, tel = node.command()
-        state = node.state_msg()
+        if self.cfg.run.lockstep or self.sim_lockstep:
+            self._send_state()
+            self._send_map()
+            self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+            return
+        # Real time: the command is what the tick's deadline waits for. The state is needed by the
+        # neighbours' next tick only, and the own scan's map update by the next replan.
+        self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+        self._send_state()
+        node.flush_map()
+        self._send_map()
+
+    def _send_state(self) -> None:
+        state = self.node.state_msg()
         if state is not None:
             self.bus.put(keys.robot(self.swarm, self.me, "state"), state.to_bytes())
-        self._send_map()
-        self._send_command(cmd, tel, compute + time.perf_counter() - busy)
 
     def tick_sync(self, stop: threading.Event) -> None:
         """Run one control tick on the latest scan, waiting for the neighbours' exchanges."""
@@ -431,8 +442,13 @@ class AgentRunner:
             compute += time.perf_counter() - busy
         busy = time.perf_counter()
         cmd, tel = self.node.command()
-        self._send_map()
-        self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+        if lockstep:
+            self._send_map()
+            self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+        else:
+            self._send_command(cmd, tel, compute + time.perf_counter() - busy)
+            self.node.flush_map()
+            self._send_map()
         # Until the next scan, a neighbour may still be waiting for one of this tick's messages.
         self._resend_at = time.monotonic() + PEER_RESEND_S
 
@@ -533,24 +549,6 @@ class AgentRunner:
                 self.tick(stop)
 
 
-PROFILE_ENV = "REALM_PROFILE_DIR"
-"""Set to a directory: each robot runs its loop under cProfile and writes ``robot-<id>.prof`` there."""
-
-
-def _run_profiled(runner: AgentRunner, stop: threading.Event, out: Path) -> None:
-    """``runner.run`` under cProfile; the stats are written when it returns or fails."""
-    import cProfile
-
-    profile = cProfile.Profile()
-    profile.enable()
-    try:
-        runner.run(stop)
-    finally:
-        profile.disable()
-        profile.dump_stats(out)
-        log.info("robot %d: profile written to %s", runner.me, out)
-
-
 def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicle_url: str | None = None) -> int:
     """Run robot ``robot_id``; returns the exit code (0 stopped cleanly, 1 failed).
 
@@ -584,11 +582,8 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
         log.info("robot %d up in swarm %s", robot_id, cfg.run.swarm)
         log.info("robot %d joined: heard %s", robot_id, joining.await_swarm(runner, stop, cfg.zenoh.join_timeout_s))
         log.debug("robot %d: %d start-up objects frozen", robot_id, heap.freeze_startup_objects())
-        profile_dir = os.environ.get(PROFILE_ENV)
-        if profile_dir:
-            _run_profiled(runner, stop, Path(profile_dir) / f"robot-{robot_id}.prof")
-        else:
-            runner.run(stop)
+        robot_runner = runner
+        profiling.run_maybe_profiled(f"robot-{robot_id}", lambda: robot_runner.run(stop))
         return 0
     except joining.IsolatedError as exc:
         log.error("%s", exc)

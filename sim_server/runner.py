@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from realm_swarm import heap, keys
+from realm_swarm import heap, keys, profiling
 from realm_swarm.config import Config, to_toml
 from realm_swarm.messages import Clock, CmdVel, Links, Odom, Scan, TruthMsg
 from realm_swarm.robot_messages import Telemetry
@@ -441,7 +441,8 @@ def main(
             runner.fleet.start()
         ticks = round(cfg.run.duration_s / cfg.run.dt_s) if cfg.run.duration_s > 0 else None
         heap.freeze_startup_objects()
-        status = runner.run(stop, ticks)
+        sim_runner = runner
+        status = profiling.run_maybe_profiled("sim", lambda: sim_runner.run(stop, ticks))
     except (ValueError, RuntimeError, OSError) as exc:
         error = str(exc)
         log.error("sim failed: %s", exc)

@@ -9,6 +9,7 @@ import pytest
 
 from agents.harness import InProcessTeam
 from realm_swarm.config import load_config
+from realm_swarm.messages import Scan
 from realm_swarm.robot_messages import Goal
 from sim_server.sim import load_world
 
@@ -222,3 +223,34 @@ def test_a_leader_going_back_and_forth_in_the_end_phase_stalls_unless_it_sees_ne
     assert _oscillating_leader(squeezed=False, reveal=False) == (0, False)  # before the end phase: moving counts
     assert _oscillating_leader(squeezed=True, reveal=False) == (1, True)  # end phase: 5 s without new ground
     assert _oscillating_leader(squeezed=True, reveal=True) == (0, False)  # ...and new ground is progress
+
+
+def test_the_own_scan_reaches_the_map_lazily_but_before_anything_reads_it():
+    """on_scan leaves the scan for later (a real-time robot integrates after its command is out);
+    a map read flushes it, so the map read is the one an integration in on_scan would give."""
+    lazy = team("explore.enabled=true")
+    eager = team("explore.enabled=true")
+    for t in (lazy, eager):
+        for _ in range(3):
+            t.step()
+    node, ref = lazy.nodes[1], eager.nodes[1]
+    assert node.map is not None and ref.map is not None
+    obs = lazy.sim.sense()
+    lidar = lazy.sim.lidar
+    # Returns at half range: walls where the map has free space, so the scan changes the map.
+    scan = Scan(1, obs.tick, obs.t_s, float(lidar.angles[0]), 2 * np.pi / lidar.beams, lidar.max_range_m,
+                0.5 * obs.scans.ranges_m[1], obs.scans.robot_hit[1])
+    before = node.map.fused.copy()
+    node.on_scan(scan)
+    ref.on_scan(scan)
+    ref.flush_map()
+    assert node._unmapped is not None
+    assert np.array_equal(node.map.fused, before)  # not in yet
+    assert not np.array_equal(ref.map.fused, before)
+    node.on_scan(scan)  # a second scan flushes the first before it waits itself
+    node.flush_map()
+    ref.on_scan(scan)
+    ref.flush_map()
+    assert node._unmapped is None
+    assert np.array_equal(node.map.fused, ref.map.fused)
+    assert node.map.pending == ref.map.pending
