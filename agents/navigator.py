@@ -80,7 +80,7 @@ class Navigator:
 
     def replan(self, tick: int, position: FloatArray, goal: tuple[float, float] | None,
                explore: tuple[float, list[Pick], bool, int] | None = None, returns: FloatArray | None = None,
-               teammates: FloatArray | None = None) -> None:
+               teammates: FloatArray | None = None, toward: tuple[FloatArray, float] | None = None) -> None:
         """Re-read the map and grow the cost field from ``position``; path to ``goal`` if any.
 
         ``explore`` = (now [s], the team's picks, whether this robot keeps its target as the
@@ -89,7 +89,9 @@ class Navigator:
         target first and plan to it. ``returns`` (M, 2) [m; world]: the own latest scan
         returns, whose surroundings are blocked at their own precision (``GridPlanner.set_map``);
         ``teammates`` (K, 2) [m; world]: the neighbours' positions, dear to pass (picking a
-        frontier only: the cost then says which robot is in front).
+        frontier only: the cost then says which robot is in front). ``toward`` = (where [m; world],
+        tolerance [m]) the field is read next without a goal (a lost robot's way back): the field
+        is grown only that far, as it is toward ``goal`` (``GridPlanner.grow``).
         """
         start = time.perf_counter()
         self.next_replan = tick + self.cfg.planner.replan_every_ticks
@@ -99,7 +101,13 @@ class Navigator:
         self.planner.set_map(self.map.occupied(), self.map.known(), returns if remembered is None else None,
                              teammates if explore is not None else None, remembered, points)
         self.plan = None
-        grown = self.planner.grow(position)
+        tolerance = self.cfg.agent.goal_tolerance_m + 0.2
+        if explore is not None:
+            grown = self.planner.grow(position)  # the frontiers' bids read the whole field
+        elif goal is not None:
+            grown = self.planner.grow(position, np.array(goal), tolerance)
+        else:
+            grown = self.planner.grow(position, *toward) if toward is not None else self.planner.grow(position)
         if not grown:
             log.debug("robot %d: no free cell around its position on its map", self.robot_id)
         if explore is not None and goal is None:
@@ -107,7 +115,7 @@ class Navigator:
             goal = (target.x_m, target.y_m) if target is not None else None
         self.plan_goal = goal
         if grown and goal is not None:
-            self.plan = self.planner.path_to(np.array(goal), self.cfg.agent.goal_tolerance_m + 0.2)
+            self.plan = self.planner.path_to(np.array(goal), tolerance)
         if goal is not None:
             self.failures = 0 if self.plan is not None else self.failures + 1
         self.plan_ms = (time.perf_counter() - start) * 1e3
@@ -177,7 +185,7 @@ class Navigator:
         if self.planner.field is None:
             return self.target
         mask = frontier_mask(self.map.free(), self.map.known(), self.planner.blocked)
-        dist = self.planner.field * self.map.spec.cell_m
+        dist = self.planner.complete_field() * self.map.spec.cell_m
         options = [f for f in frontiers(self.map.spec, mask, dist, e.min_frontier_cells, self.map.known(),
                                         e.min_gain_cells, e.min_depth_m)
                    if all(math.hypot(f.x_m - x, f.y_m - y) > 1.0 for x, y, until in self.visited if t_s < until)]

@@ -75,6 +75,8 @@ class AgentNode:
         self.tick = -1
         self.t_s = 0.0
         self.region: VisibleRegion | None = None
+        self._region_key: tuple[bytes, bytes, float, float, float] | None = None
+        """The scan ``region`` was built from (``on_scan``)."""
         self.nearest_obstacle: Vector | None = None
         self.peers: dict[int, _Peer] = {}
         self.est_inbox: dict[int, EstimatorVars] = {}
@@ -162,9 +164,14 @@ class AgentNode:
     def on_scan(self, scan: Scan) -> None:
         """Own scan: build the visible region, dropping returns that hit other robots."""
         keep = ~scan.robot_hit
-        self.region = VisibleRegion.from_scan(
-            scan.ranges_m, scan.angles_rad, scan.max_range_m, self.cfg.agent.flip_radius_m, drop=scan.robot_hit
-        )
+        # The same scan gives the same region: a robot standing still (noise-free lidar) reuses it.
+        key = (scan.ranges_m.tobytes(), scan.robot_hit.tobytes(), scan.angle_min_rad, scan.angle_increment_rad,
+               scan.max_range_m)
+        if self.region is None or key != self._region_key:
+            self.region = VisibleRegion.from_scan(
+                scan.ranges_m, scan.angles_rad, scan.max_range_m, self.cfg.agent.flip_radius_m, drop=scan.robot_hit
+            )
+            self._region_key = key
         real = keep & (scan.ranges_m < scan.max_range_m)
         if self.position is not None:
             world_angle = scan.angles_rad[real] + self.yaw
@@ -687,7 +694,7 @@ class AgentNode:
             # cost 11-25 ms each time (measured; most of a follower's real-time budget).
             return
         self.nav.replan(self.tick, self.position, (goal.x_m, goal.y_m) if goal is not None else None,
-                        returns=self.obstacles)
+                        returns=self.obstacles, toward=self.realm.plan_hint())
 
     def _check_progress(self) -> None:
         """A leader whose path cost has not fallen by ``agent.stall_m`` in ``agent.stall_s`` is stalled.

@@ -54,6 +54,8 @@ is at most a tick or two old: U_max x 0.2 s)."""
 
 TURN_RAD = (np.deg2rad(25.0), np.deg2rad(50.0), np.deg2rad(75.0))
 """A refused step is tried turned by these angles, each way, before it is cut (``_turned``)."""
+REJOIN_TOLERANCE_M = 1.0
+"""A lost robot's plan ends within this of where its last parent was heard [m]."""
 TIGHT_RANGE_M = 1.5
 """A follower this close [m] to the keep range of its blocked parent closes up on it."""
 PARENT_SLACK_M = 1.0
@@ -398,6 +400,15 @@ class RealmControl:
         """No route to the leader, and a last parent to head back to (``_rejoin``)."""
         return self.hops < 0 and self._last_parent is not None
 
+    def plan_hint(self) -> tuple[FloatArray, float] | None:
+        """Where this robot reads its map's plan next without a goal, and how near (``Navigator.replan``).
+
+        A lost robot heads for its last parent (``_rejoin``); else None (the plan is read anywhere).
+        """
+        if self.rejoining and self._last_parent is not None:
+            return np.array([self._last_parent.x_m, self._last_parent.y_m]), REJOIN_TOLERANCE_M
+        return None
+
     def _rejoin(self, last: State) -> FloatArray:
         """No route to the leader: head for where the last parent was last heard, on the map's plan.
 
@@ -410,7 +421,7 @@ class RealmControl:
         target = goal
         nav = self.node.nav
         if nav is not None and nav.field_fresh(self.node.tick):
-            plan = nav.planner.path_to(goal, 1.0)
+            plan = nav.planner.path_to(goal, REJOIN_TOLERANCE_M)
             if plan is not None and plan.points.shape[0] > 1:
                 target = waypoint(nav.planner, p, plan, self.node.cfg.planner.lookahead_m)
         delta = target - p

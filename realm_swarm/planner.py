@@ -49,16 +49,28 @@ class PlannerParams:
 
 
 @njit(cache=True, nogil=True)
-def _dijkstra(cost: np.ndarray, blocked: np.ndarray, r0: int, c0: int) -> np.ndarray:  # pragma: no cover
-    """Path length field [cells x cost] from (r0, c0), 8-connected, no corner cutting; inf where unreachable."""
+def _dijkstra(cost: np.ndarray, blocked: np.ndarray, r0: int, c0: int, goal: np.ndarray, g0: int,
+              h0: int) -> tuple[np.ndarray, float]:  # pragma: no cover
+    """Path length field [cells x cost] from (r0, c0), 8-connected, no corner cutting; inf where unreachable.
+
+    ``goal`` (h, w) marks goal cells in the window at row ``g0``, column ``h0`` (an empty array: none).
+    The search stops once it pops a cell farther than the nearest goal cell found; it returns
+    that distance, the bound below which every value of the field is final (inf: complete).
+    """
     rows, cols = cost.shape
     dist = np.full((rows, cols), np.inf)
     dist[r0, c0] = 0.0
     heap = [(0.0, r0 * cols + c0)]
     drs = (-1, -1, -1, 0, 0, 1, 1, 1)
     dcs = (-1, 0, 1, -1, 1, -1, 0, 1)
+    gh, gw = goal.shape
+    best = np.inf
+    if 0 <= r0 - g0 < gh and 0 <= c0 - h0 < gw and goal[r0 - g0, c0 - h0]:
+        best = 0.0
     while heap:
         d, k = heapq.heappop(heap)
+        if d > best:
+            return dist, d
         r = k // cols
         c = k % cols
         if d > dist[r, c]:
@@ -76,7 +88,9 @@ def _dijkstra(cost: np.ndarray, blocked: np.ndarray, r0: int, c0: int) -> np.nda
             if nd < dist[rr, cc]:
                 dist[rr, cc] = nd
                 heapq.heappush(heap, (nd, rr * cols + cc))
-    return dist
+                if nd < best and 0 <= rr - g0 < gh and 0 <= cc - h0 < gw and goal[rr - g0, cc - h0]:
+                    best = nd
+    return dist, np.inf
 
 
 @njit(cache=True, nogil=True)
@@ -160,6 +174,8 @@ class GridPlanner:
         self.blocked: BoolArray = np.zeros((spec.rows, spec.cols), dtype=bool)
         self.cost: FloatArray = np.ones((spec.rows, spec.cols))
         self.field: FloatArray | None = None
+        self._final_below = math.inf
+        """Values of ``field`` below this are final (inf: the field is complete; see ``grow``)."""
         self._origin: tuple[int, int] | None = None
 
     def set_map(self, occupied: BoolArray, known: BoolArray, returns: FloatArray | None = None,
@@ -200,6 +216,7 @@ class GridPlanner:
         if teammates is not None and teammates.shape[0]:
             self.cost = self.cost + p.teammate_cost * cells_near(self.spec, teammates, p.teammate_reach_m)
         self.field = None
+        self._final_below = math.inf
         self._origin = None
 
     def returns_band(self, returns: FloatArray) -> BoolArray:
@@ -224,23 +241,56 @@ class GridPlanner:
         k = int(np.argmin(d))
         return int(free[k, 0] + r0), int(free[k, 1] + c0)
 
-    def grow(self, position: FloatArray) -> bool:
-        """Dijkstra field from the robot's cell; False if the robot is off the map or walled in."""
+    def grow(self, position: FloatArray, toward: FloatArray | None = None, tolerance_m: float = 0.0) -> bool:
+        """Dijkstra field from the robot's cell; False if the robot is off the map or walled in.
+
+        ``toward`` (2,) [m; world]: the goal the next ``path_to`` asks for (with ``tolerance_m``);
+        the field is then grown only as far as the cheapest cell near it. A ``path_to`` that
+        needs more (another goal) completes the field first, so every answer is the one of the
+        complete field. A replan to a goal 20 m off on the office grid settled a fraction of
+        its 57 000 cells.
+        """
         start = self.start_cell(position)
         if start is None:
             self.field = None
             return False
-        self.field = _dijkstra(self.cost, self.blocked, start[0], start[1])
+        window = self._goal_window(np.asarray(toward, dtype=float), tolerance_m) if toward is not None else None
+        if window is None:
+            goal, g0, h0 = np.zeros((0, 0), dtype=np.bool_), 0, 0
+        else:
+            (g0, _, h0, _), goal = window
+        self.field, self._final_below = _dijkstra(self.cost, self.blocked, start[0], start[1], goal, g0, h0)
         self._origin = start
         return True
 
+    def complete_field(self) -> FloatArray:
+        """The whole field (grown on if ``grow`` stopped early); needs ``grow``."""
+        assert self.field is not None and self._origin is not None, "call grow() first"
+        if math.isfinite(self._final_below):
+            self.field, self._final_below = _dijkstra(self.cost, self.blocked, *self._origin,
+                                                      np.zeros((0, 0), dtype=np.bool_), 0, 0)
+        return self.field
+
+    def _goal_window(self, goal: FloatArray, tolerance_m: float) -> tuple[tuple[int, int, int, int], BoolArray] | None:
+        """The cells ``path_to`` picks among: ((r0, r1, c0, c1), near (r1 - r0, c1 - c0)); None if off the map."""
+        reach = max(math.ceil(tolerance_m / self.spec.cell_m), 0)
+        gr, gc = (int(v) for v in self.spec.cell_of(goal)[0])
+        r0, r1 = max(gr - reach, 0), min(gr + reach + 1, self.spec.rows)
+        c0, c1 = max(gc - reach, 0), min(gc + reach + 1, self.spec.cols)
+        if r0 >= r1 or c0 >= c1:
+            return None
+        rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
+        centres = self.spec.centre_of(np.column_stack((rr.ravel(), cc.ravel())))
+        near = (np.hypot(*(centres - goal).T) <= max(tolerance_m, 0.5 * self.spec.cell_m * _SQRT2))
+        return (r0, r1, c0, c1), near.reshape(r1 - r0, c1 - c0)
+
     def distance_m(self, cells: IntArray) -> FloatArray:
         """Path cost [m] of cells (N, 2) [row, col] from the robot (inf: unreachable); needs ``grow``."""
-        assert self.field is not None, "call grow() first"
+        field = self.complete_field()
         rc = np.atleast_2d(cells)
         inside = self.spec.inside(rc)
         out = np.full(rc.shape[0], np.inf)
-        out[inside] = self.field[rc[inside, 0], rc[inside, 1]] * self.spec.cell_m
+        out[inside] = field[rc[inside, 0], rc[inside, 1]] * self.spec.cell_m
         return out
 
     def path_to(self, goal: FloatArray, tolerance_m: float) -> Plan | None:
@@ -249,22 +299,20 @@ class GridPlanner:
         None when no cell that near the goal is reachable (the goal is walled off, or off the map).
         """
         assert self.field is not None, "call grow() first"
-        g = np.asarray(goal, dtype=float)
-        reach = max(math.ceil(tolerance_m / self.spec.cell_m), 0)
-        gr, gc = (int(v) for v in self.spec.cell_of(g)[0])
-        r0, r1 = max(gr - reach, 0), min(gr + reach + 1, self.spec.rows)
-        c0, c1 = max(gc - reach, 0), min(gc + reach + 1, self.spec.cols)
-        if r0 >= r1 or c0 >= c1:
+        found = self._goal_window(np.asarray(goal, dtype=float), tolerance_m)
+        if found is None:
             return None
-        window = self.field[r0:r1, c0:c1]
-        rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
-        centres = self.spec.centre_of(np.column_stack((rr.ravel(), cc.ravel())))
-        near = (np.hypot(*(centres - g).T) <= max(tolerance_m, 0.5 * self.spec.cell_m * _SQRT2)).reshape(window.shape)
-        score = np.where(near, window, np.inf)
+        (r0, r1, c0, c1), near = found
+        score = np.where(near, self.field[r0:r1, c0:c1], np.inf)
+        if not float(score.min()) < self._final_below:
+            # Every value below the bound is final, and so is the descent from one (it only
+            # steps to lower values); past it the field grown toward another goal is not.
+            self.complete_field()
+            score = np.where(near, self.field[r0:r1, c0:c1], np.inf)
         if not np.isfinite(score).any():
             return None
         k = int(np.argmin(score))
-        r, c = divmod(k, window.shape[1])
+        r, c = divmod(k, score.shape[1])
         cells = _descend(self.field, r + r0, c + c0, self.spec.rows * self.spec.cols)[::-1]
         pts = self.spec.centre_of(cells)
         return Plan(pts, float(self.field[r + r0, c + c0] * self.spec.cell_m))
@@ -327,6 +375,6 @@ def waypoint(planner: GridPlanner, position: FloatArray, plan: Plan, lookahead_m
 def warm_up() -> None:
     """Compile the Dijkstra field and the descent now (numba), not on the first replan."""
     blocked = np.zeros((3, 3), dtype=bool)
-    field = _dijkstra(np.ones((3, 3)), blocked, 0, 0)
+    field, _ = _dijkstra(np.ones((3, 3)), blocked, 0, 0, np.zeros((0, 0), dtype=np.bool_), 0, 0)
     _descend(field, 2, 2, 9)
     _near_points(np.full((3, 3, 2), np.nan), 0.0, 0.0, 0.2, 0.3)

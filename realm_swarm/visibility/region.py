@@ -249,10 +249,28 @@ class VisibleRegion:
                 raise ValueError("q: contains NaN or inf")
             if not any(values):
                 raise ValueError("q: a query coincides with the viewpoint, where the flip is undefined")
-            return self._kernel.los_distance(q)
+            memo = self._los_memo
+            key = q.tobytes()  # to the bit (0.0 and -0.0 are one float key)
+            hit = memo.get(key)
+            if hit is not None:
+                return hit[0], hit[1].copy()
+            value, grad = self._kernel.los_distance(q)
+            if len(memo) >= MEMO_QUERIES:
+                memo.clear()
+            memo[key] = (value, grad.copy())
+            return value, grad
         rows, single = self._queries(q)
         val, grad = distance.los_distance(self.normals, self.offsets, rows, self.radius, self.lse_alpha)
         return (float(val[0]), grad[0]) if single else (val, grad)
+
+    @cached_property
+    def _los_memo(self) -> dict[bytes, tuple[float, FloatArray]]:
+        """One-query LoS distances by query (a region is immutable).
+
+        Robots standing still ask a region the same query tick after tick: it is kept while its
+        scan repeats (``AgentNode.on_scan``) and decoded once per wire form (``State.visible_region``).
+        """
+        return {}
 
     @cached_property
     def _contiguous_offsets(self) -> FloatArray:
@@ -421,6 +439,9 @@ class VisibleRegion:
             raise ValueError("bins: vertex angles are not in counter-clockwise order")
         return cls._from_ring(bins, steps, origin, radius, max_range, lse_alpha)
 
+
+MEMO_QUERIES = 64
+"""One-query LoS distances a region keeps (``VisibleRegion.los_distance``)."""
 
 MAX_RING_RADIUS_M = 1e9
 """Largest flip radius a decoded ring region may have (found by fuzzing: 1e300 gave inf offsets)."""

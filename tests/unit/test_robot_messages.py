@@ -281,3 +281,27 @@ def test_fuzz_right_header_random_fields_raise_only_decode_error(kind, data):
         decode(payload)
     except DecodeError:
         pass
+
+
+def test_a_region_sent_again_is_decoded_once_and_a_bad_one_is_refused_every_time():
+    """A robot standing still sends the same region bytes every tick: the receiver decodes them once."""
+    a = State.from_bytes(state(tick=7).to_bytes())
+    b = State.from_bytes(state(tick=8).to_bytes())
+    assert a.visible_region() is b.visible_region()
+    bad = state(region=b"\x81\xa1v\x63")
+    for _ in range(2):
+        with pytest.raises(DecodeError, match=r"state\.region"):
+            bad.visible_region()
+
+
+def test_a_remembered_los_distance_is_the_computed_one_and_its_gradient_a_copy():
+    angles = np.linspace(-np.pi, np.pi, 90, endpoint=False)
+    region = VisibleRegion.from_scan(np.full(90, 4.0), angles, 10.0, 150.0)
+    fresh = VisibleRegion.from_scan(np.full(90, 4.0), angles, 10.0, 150.0)
+    q = np.array([1.5, -0.5])
+    v1, g1 = region.los_distance(q)
+    g1[:] = 99.0  # the caller's array: the remembered one is not touched
+    v2, g2 = region.los_distance(q)
+    v3, g3 = fresh.los_distance(q)
+    assert v1 == v2 == v3 and np.array_equal(g2, g3)
+    assert region.los_distance(-q)[0] == fresh.los_distance(-q)[0]
