@@ -116,9 +116,16 @@ def get_bits(kind: str, data: dict[str, Any], key: str, count: int) -> np.ndarra
     return bits
 
 
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+"""Each message class's field names (``dataclasses.fields`` was 0.8 ms of a 16-robot sim tick)."""
+
+
 def field_map(msg: Any) -> dict[str, Any]:
     """A dataclass message's fields by name (ClassVars excluded), for ``pack``."""
-    return {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
+    names = _FIELD_NAMES.get(type(msg))
+    if names is None:
+        names = _FIELD_NAMES[type(msg)] = tuple(f.name for f in dataclasses.fields(msg))
+    return {name: getattr(msg, name) for name in names}
 
 
 def f32_bytes(values: Any) -> bytes:

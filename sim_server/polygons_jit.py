@@ -47,6 +47,32 @@ def cast_segments(origin: FloatArray, dirs: Points, max_range: float, seg_a: Poi
 
 
 @njit(cache=True, nogil=True)
+def near_segments(origin: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray,
+                  reach: float) -> np.ndarray:  # pragma: no cover - compiled
+    """(M,) whether each segment comes within ``reach`` [m] of ``origin`` (2,).
+
+    Culling only: a ray cast to ``reach`` cannot hit a segment farther than that, so which of
+    the segments near the boundary it keeps does not change a cast (``_cast_segments`` keeps
+    the nearest hit below ``reach``). Replaces a numpy pass that was 3.3 ms of a 16-robot tick.
+    """
+    m = seg_a.shape[0]
+    out = np.empty(m, dtype=np.bool_)
+    ox, oy = origin[0], origin[1]
+    r2 = reach * reach
+    for k in range(m):
+        ax, ay = seg_a[k, 0], seg_a[k, 1]
+        ex, ey = seg_b[k, 0] - ax, seg_b[k, 1] - ay
+        rx, ry = ox - ax, oy - ay
+        ee = ex * ex + ey * ey
+        t = 0.0
+        if ee > 0.0:
+            t = min(max((rx * ex + ry * ey) / ee, 0.0), 1.0)
+        dx, dy = rx - t * ex, ry - t * ey
+        out[k] = dx * dx + dy * dy <= r2
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _robot_bodies(positions: np.ndarray, dirs: np.ndarray, radius: float,
                   out: np.ndarray) -> None:  # pragma: no cover - compiled
     n, beams = dirs.shape[0], dirs.shape[1]
@@ -78,7 +104,8 @@ def robot_bodies(positions: Points, dirs: FloatArray, radius: float) -> FloatArr
 
 
 def warm_up() -> None:
-    """Compile both kernels now, not on the sim's first tick."""
+    """Compile the kernels now, not on the sim's first tick."""
     dirs = np.array([[1.0, 0.0], [0.0, 1.0]])
+    near_segments(np.zeros(2), np.array([[1.0, -1.0]]), np.array([[1.0, 1.0]]), 5.0)
     cast_segments(np.zeros(2), dirs, 5.0, np.array([[1.0, -1.0]]), np.array([[1.0, 1.0]]))
     robot_bodies(np.array([[0.0, 0.0], [2.0, 0.0]]), np.stack((dirs, dirs)), 0.3)

@@ -121,7 +121,7 @@ class PolygonWorld(World):
             if inside[k]:
                 out[k] = 0.0
                 continue
-            near = polygons.point_segment_distance_each(origin, self._seg_a, self._seg_b) <= max_range
+            near = polygons_jit.near_segments(origin, self._seg_a, self._seg_b, float(max_range))
             out[k] = polygons_jit.cast_segments(origin, dirs[k], max_range, self._seg_a[near], self._seg_b[near])
         return out
 

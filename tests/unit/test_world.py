@@ -8,7 +8,7 @@ import shapely
 from shapely.geometry import LineString, Point
 from shapely.geometry import Polygon as ShapelyPolygon
 
-from sim_server import polygons
+from sim_server import polygons, polygons_jit
 from sim_server.builtin_worlds import BUILTIN, OFFICE_ROUTE, builtin_world
 from sim_server.gridcast import cast_grid_reference
 from sim_server.world import GridWorld, Polygon, PolygonWorld, rectangle
@@ -344,7 +344,6 @@ def test_grid_short_free_segments_are_clear_and_free_beams_reach_max_range_exact
 
 
 def test_compiled_polygon_kernels_equal_the_numpy_references():
-    from sim_server import polygons_jit
     from sim_server.lidar import robot_bodies_reference
 
     rng = np.random.default_rng(11)
@@ -366,3 +365,13 @@ def test_compiled_polygon_kernels_equal_the_numpy_references():
     np.testing.assert_allclose(polygons_jit.robot_bodies(positions, beams, 0.3),
                                robot_bodies_reference(positions, beams, 0.3), rtol=1e-12)
     assert np.isinf(polygons_jit.robot_bodies(positions[:1], beams[:1], 0.3)).all()
+
+
+def test_the_compiled_segment_culling_keeps_what_the_numpy_distances_keep():
+    rng = np.random.default_rng(5)
+    a = rng.uniform(-20, 20, (400, 2))
+    b = a + rng.uniform(-3, 3, (400, 2))
+    b[:5] = a[:5]  # degenerate segments (points)
+    for origin in rng.uniform(-20, 20, (20, 2)):
+        ref = polygons.point_segment_distance_each(origin, a, b) <= 10.0
+        assert np.array_equal(polygons_jit.near_segments(origin, a, b, 10.0), ref)
