@@ -1,4 +1,8 @@
-"""Agent benchmark: one robot's control step with 6 neighbours, (de)serialisation included."""
+"""Agent benchmark: one robot's control step with 6 neighbours, (de)serialisation included.
+
+Measured with lidar noise, so every scan and region is new (the worst case, robots in
+motion); a second row gives the same team standing still with noise-free scans.
+"""
 
 from __future__ import annotations
 
@@ -16,14 +20,18 @@ from sim_server.sim import load_world
 TARGET_P99_MS = 5.0
 
 
-def control_step_ms(ticks: int = 150) -> tuple[np.ndarray, np.ndarray, int, int, int]:
+def control_step_ms(ticks: int = 150, noise_m: float = 0.01) -> tuple[np.ndarray, np.ndarray, int, int, int]:
     """Wall and CPU times [ms] of robot 0's step in a team of 7 in one room (6 neighbours); state and scan sizes.
 
     The CPU time (this thread's) leaves out what the machine took away: on this VM the wall
-    time's tail follows other load and the hypervisor's steal, not the step.
+    time's tail follows other load and the hypervisor's steal, not the step. ``noise_m``: lidar
+    noise [m]. The team stands still; with noise every scan is new, as for robots in motion (no
+    region is kept or decoded from memory, ``AgentNode.on_scan``, ``State.visible_region``); at
+    0 the scans repeat and those memos answer.
     """
     starts = "[[3.0, 5.0], [4.2, 5.0], [1.8, 5.0], [3.0, 6.2], [3.0, 3.8], [4.2, 6.2], [1.8, 3.8]]"
-    cfg = load_config(None, ["robots.count=7", f"robots.starts={starts}", "agent.k_c=0.0"])
+    cfg = load_config(None, ["robots.count=7", f"robots.starts={starts}", "agent.k_c=0.0",
+                             f"lidar.noise_std_m={noise_m}"])
     team = InProcessTeam(cfg, load_world(cfg))
     for _ in range(5):
         team.step()
@@ -81,6 +89,10 @@ def run(print_fn: Callable[[str], None] = print) -> dict[str, float]:
              f"  target p99 <= {TARGET_P99_MS:.0f} ms: {verdict}")
     print_fn(f"{'  the same steps, CPU time of the thread':<56} p50 {c50:6.2f} ms  p99 {c99:6.2f} ms"
              f"  ({'met' if c99 <= TARGET_P99_MS else 'MISSED'} on CPU time)")
+    still, _, _, _, _ = control_step_ms(ticks=150, noise_m=0.0)
+    print_fn(f"{'  robots standing still, noise-free scans (memos answer)':<56} p50 {np.percentile(still, 50):6.2f} ms"
+             f"  p99 {np.percentile(still, 99):6.2f} ms")
     print_fn(f"{'state message (pose + flipped hull) vs raw scan':<56} {state_size} B vs {scan_size} B")
     return {"control_step_p50_ms": p50, "control_step_p99_ms": p99, "control_step_cpu_p50_ms": c50,
-            "control_step_cpu_p99_ms": c99, "state_bytes": state_size, "scan_bytes": scan_size}
+            "control_step_cpu_p99_ms": c99, "control_step_still_p50_ms": float(np.percentile(still, 50)),
+            "state_bytes": state_size, "scan_bytes": scan_size}
