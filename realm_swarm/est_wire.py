@@ -24,6 +24,7 @@ def vars_to_wire(v: EstimatorVars) -> dict[str, Any]:
         "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
         "table_ids": struct.pack(f"<{len(ids)}H", *ids), "table_terms": struct.pack(f"<{len(terms)}d", *terms),
         "row": None, "gen": v.gen, "table_period": v.table_period, "table_gen": v.table_gen,
+        "degree": v.degree,
         "results": b"".join(struct.pack(_RESULT_FORMAT, r.period, r.base_gen, r.mean, r.max_dev, r.norm2, r.lambda2,
                                         r.residual, r.top_degree, r.min_degree) for r in v.results),
     }
@@ -107,7 +108,19 @@ def vars_from_wire(k: str, d: Any) -> EstimatorVars:
         _optional_int(k, d, "table_period"),
         _optional_int(k, d, "table_gen"),
         _parse_results(k, d.get("results")),
+        _optional_degree(k, d),
     )
+
+
+def _optional_degree(k: str, d: dict[str, Any]) -> float:
+    """The sender's weighted degree: -1 (none yet, or absent: an older sender) or in [0, MAX_ROBOTS]."""
+    value = d.get("degree", -1.0)
+    if type(value) is float and (value == -1.0 or 0.0 <= value <= MAX_ROBOTS):
+        return value
+    degree = get_float(k, {"degree": value}, "degree", -1.0, float(MAX_ROBOTS))  # raises, naming what is wrong
+    if degree != -1.0 and degree < 0.0:
+        raise DecodeError(f"{k}.degree: {degree} is neither -1 (none) nor in [0, {MAX_ROBOTS}]")
+    return degree
 
 
 def _parse_table(k: str, raw_ids: Any, raw_terms: Any) -> dict[int, Terms]:

@@ -115,6 +115,9 @@ class EstimatorVars:
     """Deflation generation of the table's snapshots."""
     results: tuple[PeriodResult, ...] = ()
     """The sender's newest period results (at most ``MAX_RESULTS``)."""
+    degree: float = -1.0
+    """The sender's weighted degree (symmetrised weights) in its last round (-1: none yet): with the
+    receiver's own it bounds lambda2 of the current graph (``FiedlerEstimator.trusted``)."""
 
 
 @dataclass(frozen=True)
@@ -188,6 +191,10 @@ class FiedlerEstimator:
     """Period of the result the current lambda2 comes from."""
     _affine: dict[int, tuple[int, float, float] | None] = field(default_factory=dict)
     """Deflations applied, by generation: (previous generation, offset, scale); None: a random restart."""
+    _degree_now: float = -1.0
+    """Own weighted degree (symmetrised) in the last round (-1: no round yet)."""
+    _least_degree_now: float = math.inf
+    """Least weighted degree of this robot and the neighbours it stepped with in the last round."""
 
     def __post_init__(self) -> None:
         self.restart(self.team_size, self.epoch)
@@ -225,13 +232,15 @@ class FiedlerEstimator:
         self._est_period = -1
         self._bounded = False
         self._affine = {}
+        self._degree_now = -1.0
+        self._least_degree_now = math.inf
 
     def vars(self) -> EstimatorVars:
         """The variables to send to the neighbours for the current round."""
         newest = tuple(self._results[p] for p in sorted(self._results)[-MAX_RESULTS:])
         return EstimatorVars(self.robot_id, self.epoch, self.round, self.x, dict(self._table),
                              None if self._row is None else dict(self._row), self.gen, self._table_period,
-                             self._snap_gen, newest)
+                             self._snap_gen, newest, self._degree_now)
 
     def set_row(self, weights: dict[int, float]) -> None:
         """This robot's A_ij by neighbour, sent with the next variables (for symmetric weights)."""
@@ -300,6 +309,8 @@ class FiedlerEstimator:
         # until lambda2 ~ 1e-34 and the top degree 0.07, so eps = 7.3). With step x degree <= 1 the
         # new x_i is a convex combination of x_i and its neighbours' x_j: never larger than the largest.
         degree_now = sum(w.values())
+        self._degree_now = degree_now
+        self._least_degree_now = min([degree_now, *(v.degree for v, _ in peers if v.degree >= 0.0)])
         step = self._eps if self._eps * degree_now <= 1.0 else 1.0 / degree_now
         if step < self._eps:
             self.clamped += 1
@@ -474,4 +485,22 @@ class FiedlerEstimator:
         current = max(self.round - 1, 0) // self.period
         if current - self._est_period > self.params.max_result_age:
             return False
+        if not self.bounded_now:
+            return False
         return self.residual <= self.params.residual_tol
+
+    @property
+    def bounded_now(self) -> bool:
+        """The estimate is within Fiedler's bound n / (n - 1) min degree for the current degrees.
+
+        Of this robot and the neighbours it stepped with in the last round (their degree rides
+        on their variables): a result is a period or two old, and a graph that weakened since
+        (a robot's edges fading round a corner) can have a lambda2 an order of magnitude below
+        it. The bound holds for every degree, so a single robot's view can refute the estimate.
+        Measured in the 8-robot office demo, pipelined, in process: trusted estimates 15.3x off
+        at p95 without this test, 0.16 with a bound of the same kind.
+        """
+        n = self.team_size
+        if n < 2 or not math.isfinite(self._least_degree_now):
+            return True
+        return self.lambda2 <= n / (n - 1) * self._least_degree_now * (1.0 + self.params.residual_tol)

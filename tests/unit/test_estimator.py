@@ -109,6 +109,27 @@ def test_neighbours_of_another_epoch_are_ignored_and_restart_recovers():
     assert all(e.trusted for e in rest)
 
 
+def test_an_estimate_above_the_current_degree_bound_is_not_trusted():
+    # A path of 5 converges; then the end robot's only edge fades to 0.01 (round a corner). The
+    # last result still says ~0.38 for a period or two, but lambda2 <= n/(n-1) min degree =
+    # 0.0125 now: the faded robot refutes it at once, its neighbour a round later (when the
+    # degree reaches it).
+    adj = path(5)
+    ests = run_rounds(adj, 300)
+    assert all(e.trusted for e in ests)
+    adj[3, 4] = adj[4, 3] = 0.01
+    run_rounds(adj, 1, ests=ests)
+    assert not ests[4].bounded_now and not ests[4].trusted and ests[3].trusted
+    run_rounds(adj, 1, ests=ests)
+    for e in ests[3:]:
+        assert e.lambda2 > 0.3 and e.residual <= e.params.residual_tol  # what trust went by before
+        assert not e.bounded_now and not e.trusted
+    assert all(e.bounded_now for e in ests[:3])  # their one-hop degrees allow it
+    run_rounds(adj, 600, ests=ests)
+    lam = fiedler(adj)[0]
+    assert all(e.trusted and e.lambda2 == pytest.approx(lam, rel=1e-3) for e in ests)
+
+
 def test_warm_start_tracks_a_slowly_changing_graph():
     rng = np.random.default_rng(5)
     adj = random_weighted(6, rng)

@@ -92,6 +92,21 @@ def test_est_rejects_bad_results(results, needle):
         Est.from_bytes(payload)
 
 
+def test_est_carries_the_senders_degree_and_an_older_sender_has_none():
+    v = EstimatorVars(3, 1, 42, -0.25, {}, degree=2.75)
+    assert Est.from_bytes(Est(v).to_bytes()).vars.degree == 2.75
+    raw = msgpack.unpackb(Est(v).to_bytes())
+    del raw["degree"]
+    assert Est.from_bytes(msgpack.packb(raw)).vars.degree == -1.0
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -0.5, 1e9, "2", True, None])
+def test_est_rejects_a_bad_degree(value):
+    raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {})).to_bytes())
+    with pytest.raises(DecodeError, match="degree"):
+        Est.from_bytes(msgpack.packb(dict(raw, degree=value)))
+
+
 def test_est_rejects_bad_generations():
     raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {})).to_bytes())
     for key, value in [("gen", -2), ("table_period", "3"), ("table_gen", 2**63), ("results", [1, 2])]:
