@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from realm_swarm import follow, mapping, planner
+from realm_swarm import edges_jit, follow, mapping, planner
 from realm_swarm.visibility import distance, ring_jit
 
 
@@ -17,6 +17,7 @@ def warm_up(with_map: bool) -> None:
     """Compile (or load from the cache) every kernel a robot runs; the map's only ``with_map``."""
     distance.warm_up()
     ring_jit.warm_up()
+    edges_jit.warm_up()
     follow.warm_up()
     if with_map:
         mapping.warm_up()

@@ -17,6 +17,7 @@ from typing import Literal
 
 import numpy as np
 
+from realm_swarm import edges_jit
 from realm_swarm.arraytypes import FloatArray, Rotation, Vector
 from realm_swarm.frames import gradient_to_world, to_body
 from realm_swarm.validate import finite_array
@@ -111,25 +112,36 @@ def edge_row(
     params: EdgeParams,
     obstacle: Vector | None = None,
     region_origin: Vector | None = None,
+    compiled: bool = True,
 ) -> EdgeRow:
     """A_ij and dA_ij/dq_i for robot i at ``position`` (D,) [m; world] with ``rotation``.
 
     ``obstacle`` (D,) [m; world] is i's nearest obstacle point, a static virtual
     neighbour in gamma_i. ``region_origin`` anchors i's own region (default: i's
     position). Raises ``ValueError`` for coincident robots or non-finite input.
+    ``compiled``: with planar regions and the ``los`` distance the per-neighbour distances
+    take one compiled pass (``edges_jit``, the same to the bit); False asks each region.
     """
     q_i = finite_array("position", position, ndim=1, last_dim=region.dim)
     dim = q_i.shape[0]
     own_origin = q_i if region_origin is None else finite_array("region_origin", region_origin, ndim=1)
     m = len(neighbours)
-    q_j = np.array([finite_array("neighbour.position", nb.position, ndim=1, last_dim=dim) for nb in neighbours])
-    q_j = q_j.reshape(m, dim)
+    try:
+        q_j = np.array([nb.position for nb in neighbours], dtype=np.float64).reshape(m, dim)
+    except ValueError:
+        raise ValueError(f"neighbour.position: expected {m} positions of shape ({dim},)") from None
+    if not np.isfinite(q_j).all():
+        raise ValueError("neighbour.position: contains NaN or inf")
     diff = q_i - q_j
     dist = np.linalg.norm(diff, axis=1)
     if np.any(dist == 0.0):
         raise ValueError("neighbours: a neighbour's position coincides with this robot's")
     unit = diff / dist[:, None] if m else diff
 
+    for nb in neighbours:
+        if not np.isfinite(nb.gamma) or nb.gamma < 0.0:
+            raise ValueError(f"neighbours: gamma {nb.gamma} must be finite and >= 0")
+    gammas = np.array([nb.gamma for nb in neighbours], dtype=np.float64)
     alpha, dalpha = alpha_comm(dist, params.comm_min_m, params.comm_max_m, params.k_alpha)
     gstar, dgstar = gamma_star(dist, params.coll_min_m, params.coll_max_m, params.k_gamma)
     factors = list(gstar)
@@ -144,19 +156,15 @@ def edge_row(
         slopes.append(float(dg_obs) * (q_i - p_obs) / d_obs)
     gamma_i, dgamma_i = _product_and_gradient(np.asarray(factors, dtype=np.float64), slopes, dim)
 
-    los_ij = np.zeros(m)
-    los_ji = np.zeros(m)
-    grad_ji = np.zeros((m, dim))
-    gamma_rest = np.zeros(m)
-    for k, nb in enumerate(neighbours):
-        origin_j = q_j[k] if nb.region_origin is None else np.asarray(nb.region_origin, dtype=np.float64)
-        value_ji, g_body = _distance(nb.region, to_body(q_i, origin_j, nb.rotation), params.distance)
-        value_ij, _ = _distance(region, to_body(q_j[k], own_origin, rotation), params.distance)
-        los_ji[k], los_ij[k] = value_ji, value_ij
-        grad_ji[k] = gradient_to_world(g_body, nb.rotation)
-        if not np.isfinite(nb.gamma) or nb.gamma < 0.0:
-            raise ValueError(f"neighbours: gamma {nb.gamma} must be finite and >= 0")
-        gamma_rest[k] = nb.gamma / gstar[k] if gstar[k] > 0.0 else 0.0  # gamma_{j/i}
+    fast = (compiled and dim == 2 and params.distance == "los" and region_origin is None
+            and all(nb.region_origin is None and nb.region.dim == 2 for nb in neighbours))
+    if fast:
+        rot_j = np.array([nb.rotation for nb in neighbours], dtype=np.float64).reshape(m, 2, 2)
+        los_ij, los_ji, grad_ji = edges_jit.distances_2d(q_i, rotation, region, q_j, rot_j,
+                                                         [nb.region for nb in neighbours])
+    else:
+        los_ij, los_ji, grad_ji = _distances(q_i, own_origin, rotation, region, q_j, neighbours, params)
+    gamma_rest = np.where(gstar > 0.0, gammas / np.where(gstar > 0.0, gstar, 1.0), 0.0)  # gamma_{j/i}
 
     fused, dfused = _fuse(los_ij, los_ji, params)
     beta, dbeta = beta_los(fused, params.los_min, params.los_max, params.k_s)
@@ -171,6 +179,20 @@ def edge_row(
         (beta * gamma)[:, None] * dalpha_dq + (alpha * beta)[:, None] * dgamma + (alpha * gamma)[:, None] * dbeta_dq
     )
     return EdgeRow(weight, gradient, alpha, beta, gamma, los_ij, los_ji, fused, gamma_i)
+
+
+def _distances(q_i: Vector, own_origin: Vector, rotation: Rotation, region: VisibleRegion, q_j: FloatArray,
+               neighbours: list[Neighbour], params: EdgeParams) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """dhat_ij, dhat_ji and d dhat_ji / d q_i [world] per neighbour, with the regions' own methods."""
+    m, dim = q_j.shape
+    los_ij, los_ji, grad_ji = np.zeros(m), np.zeros(m), np.zeros((m, dim))
+    for k, nb in enumerate(neighbours):
+        origin_j = q_j[k] if nb.region_origin is None else np.asarray(nb.region_origin, dtype=np.float64)
+        value_ji, g_body = _distance(nb.region, to_body(q_i, origin_j, nb.rotation), params.distance)
+        los_ij[k], _ = _distance(region, to_body(q_j[k], own_origin, rotation), params.distance)
+        los_ji[k] = value_ji
+        grad_ji[k] = gradient_to_world(g_body, nb.rotation)
+    return los_ij, los_ji, grad_ji
 
 
 def _fuse(los_ij: FloatArray, los_ji: FloatArray, params: EdgeParams) -> tuple[FloatArray, FloatArray]:

@@ -167,3 +167,42 @@ def test_3d_edge_gradient_matches_finite_differences():
             - adjacency_matrix(_moved(robots, 0, -e), params)[0][0, 1]
         ) / (2 * h)
     np.testing.assert_allclose(grads[0, 1], fd, rtol=1e-5, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("fusion", ["realm", "softmin"])
+def test_compiled_distances_give_the_numpy_row_to_the_bit(seed, fusion):
+    # Random rotations, an obstacle point and both fusions: every field equal, not just close.
+    robots = _team(seed, n=6)
+    params = EdgeParams(comm_min_m=4.0, comm_max_m=9.0, los_min=0.2, los_max=40.0, fusion=fusion)
+    for i, r in enumerate(robots):
+        nbs = [Neighbour(o.position, o.rotation, o.region, 0.3 + 0.1 * k) for k, o in enumerate(robots) if o is not r]
+        fast = edge_row(r.position, r.rotation, r.region, nbs, params, r.obstacle)
+        slow = edge_row(r.position, r.rotation, r.region, nbs, params, r.obstacle, compiled=False)
+        for name in ("weight", "gradient", "alpha", "beta", "gamma", "los_ij", "los_ji", "fused"):
+            assert np.array_equal(getattr(fast, name), getattr(slow, name)), (i, name)
+        assert fast.gamma_i == slow.gamma_i
+        assert np.any(fast.weight > 0)  # a row with edges, not an all-zero one
+
+
+def test_rows_the_compiled_pass_does_not_cover_still_use_the_regions():
+    # d_star and regions anchored away from the robot go through each region's own method.
+    robots = _team(3, n=4)
+    r = robots[0]
+    nbs = [Neighbour(o.position, o.rotation, o.region, 1.0) for o in robots[1:]]
+    dstar = EdgeParams(comm_min_m=4.0, comm_max_m=9.0, los_min=0.2, los_max=40.0, distance="dstar")
+    row = edge_row(r.position, r.rotation, r.region, nbs, dstar)
+    for k, nb in enumerate(nbs):
+        assert row.los_ji[k] == pytest.approx(float(nb.region.d_star(to_body(r.position, nb.position, nb.rotation))[0]))
+    anchored = edge_row(r.position + 0.05, r.rotation, r.region, nbs, PARAMS, region_origin=r.position)
+    direct = r.region.los_distance(to_body(nbs[0].position, r.position, r.rotation))[0]
+    assert anchored.los_ij[0] == pytest.approx(direct)
+
+
+def test_edge_row_names_a_bad_neighbour_position():
+    a, b = _team(1, n=2)
+    with pytest.raises(ValueError, match=r"neighbour\.position"):
+        edge_row(a.position, a.rotation, a.region, [Neighbour(np.array([np.inf, 0.0]), b.rotation, b.region, 1.0)],
+                 PARAMS)
+    with pytest.raises(ValueError, match=r"neighbour\.position"):
+        edge_row(a.position, a.rotation, a.region, [Neighbour(np.zeros(3), b.rotation, b.region, 1.0)], PARAMS)
