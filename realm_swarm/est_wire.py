@@ -24,7 +24,7 @@ def vars_to_wire(v: EstimatorVars) -> dict[str, Any]:
         "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
         "table_ids": struct.pack(f"<{len(ids)}H", *ids), "table_terms": struct.pack(f"<{len(terms)}d", *terms),
         "row": None, "gen": v.gen, "table_period": v.table_period, "table_gen": v.table_gen,
-        "degree": v.degree,
+        "degree": v.degree, "drifts": b"".join(struct.pack(_DRIFT_FORMAT, p, d) for p, d in v.drifts),
         "results": b"".join(struct.pack(_RESULT_FORMAT, r.period, r.base_gen, r.mean, r.max_dev, r.norm2, r.lambda2,
                                         r.residual, r.top_degree, r.min_degree) for r in v.results),
     }
@@ -109,6 +109,7 @@ def vars_from_wire(k: str, d: Any) -> EstimatorVars:
         _optional_int(k, d, "table_gen"),
         _parse_results(k, d.get("results")),
         _optional_degree(k, d),
+        _parse_drifts(k, d.get("drifts", b"")),
     )
 
 
@@ -121,6 +122,25 @@ def _optional_degree(k: str, d: dict[str, Any]) -> float:
     if degree != -1.0 and degree < 0.0:
         raise DecodeError(f"{k}.degree: {degree} is neither -1 (none) nor in [0, {MAX_ROBOTS}]")
     return degree
+
+
+_DRIFT_FORMAT = "<qd"
+"""One flooded drift on the wire: snapshot period, sum_j |A_kj - A_kj(snapshot)|."""
+_DRIFT_SIZE = struct.calcsize(_DRIFT_FORMAT)
+MAX_DRIFTS = 4
+MAX_DRIFT = 2.0 * MAX_ROBOTS * MAX_ROBOTS
+
+
+def _parse_drifts(k: str, raw: Any) -> tuple[tuple[int, float], ...]:
+    """(period, drift) pairs: at most ``MAX_DRIFTS``, periods distinct and >= 0, drifts in [0, MAX_DRIFT]."""
+    if not isinstance(raw, bytes) or len(raw) % _DRIFT_SIZE or len(raw) > MAX_DRIFTS * _DRIFT_SIZE:
+        raise DecodeError(f"{k}.drifts: expected at most {MAX_DRIFTS} packed (period, drift) pairs")
+    out = tuple(struct.iter_unpack(_DRIFT_FORMAT, raw))
+    if any(not (0 <= p <= 2**62 and 0.0 <= d <= MAX_DRIFT) for p, d in out):  # NaN fails
+        raise DecodeError(f"{k}.drifts: a period is negative or a drift is not in [0, {MAX_DRIFT}]")
+    if len({p for p, _ in out}) != len(out):
+        raise DecodeError(f"{k}.drifts: periods must be distinct")
+    return out
 
 
 def _parse_table(k: str, raw_ids: Any, raw_terms: Any) -> dict[int, Terms]:

@@ -118,6 +118,9 @@ class EstimatorVars:
     degree: float = -1.0
     """The sender's weighted degree (symmetrised weights) in its last round (-1: none yet): with the
     receiver's own it bounds lambda2 of the current graph (``FiedlerEstimator.trusted``)."""
+    drifts: tuple[tuple[int, float], ...] = ()
+    """(period, drift) for the sender's recent snapshots: the largest sum_j |A_kj(now) - A_kj(snapshot)|
+    it knows of over the robots k heard so far (flooded a hop a round; ``FiedlerEstimator.settled``)."""
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,9 @@ class EstimatorParams:
     """Trusted only while the newest result is from at most this many periods before the current one."""
     max_step: float = 0.25
     """eps lambda2 is kept at most this (eps from the previous result), so x changes slowly per round."""
+    drift_tol: float = 0.1
+    """Trusted only while 2 max_k sum_j |A_kj - A_kj(snapshot)| <= drift_tol lambda2: by Weyl's inequality
+    that bounds how far lambda2 has moved since the snapshot its result came from."""
 
 
 @dataclass
@@ -195,6 +201,12 @@ class FiedlerEstimator:
     """Own weighted degree (symmetrised) in the last round (-1: no round yet)."""
     _least_degree_now: float = math.inf
     """Least weighted degree of this robot and the neighbours it stepped with in the last round."""
+    _w_now: dict[int, float] = field(default_factory=dict)
+    """The symmetrised weights of the last round, by neighbour."""
+    _snap_w: dict[int, dict[int, float]] = field(default_factory=dict)
+    """Own symmetrised weights at each recent period's snapshot."""
+    _drifts: dict[int, float] = field(default_factory=dict)
+    """Team drift known since each recent period's snapshot (own and flooded), by period."""
 
     def __post_init__(self) -> None:
         self.restart(self.team_size, self.epoch)
@@ -234,13 +246,16 @@ class FiedlerEstimator:
         self._affine = {}
         self._degree_now = -1.0
         self._least_degree_now = math.inf
+        self._w_now = {}
+        self._snap_w = {}
+        self._drifts = {}
 
     def vars(self) -> EstimatorVars:
         """The variables to send to the neighbours for the current round."""
         newest = tuple(self._results[p] for p in sorted(self._results)[-MAX_RESULTS:])
         return EstimatorVars(self.robot_id, self.epoch, self.round, self.x, dict(self._table),
                              None if self._row is None else dict(self._row), self.gen, self._table_period,
-                             self._snap_gen, newest, self._degree_now)
+                             self._snap_gen, newest, self._degree_now, tuple(sorted(self._drifts.items())))
 
     def set_row(self, weights: dict[int, float]) -> None:
         """This robot's A_ij by neighbour, sent with the next variables (for symmetric weights)."""
@@ -297,8 +312,12 @@ class FiedlerEstimator:
             own = {self.robot_id: (self.x, self.x * self.x, self.x * lx, lx * lx, degree)}
             self._table = own if self._snap_on_time else {}
             self._snaps[period_index] = (self.gen, self.x if self._snap_on_time else math.nan, self._table)
+            self._snap_w[period_index] = w
             for old in [p for p in self._snaps if p < period_index - 2]:
                 del self._snaps[old]
+            for old in [p for p in self._snap_w if p < period_index - 2]:
+                del self._snap_w[old]
+                self._drifts.pop(old, None)
         for v, _ in peers:
             if v.table_period == self._table_period and v.table_gen == self._snap_gen:
                 for rid, terms in v.table.items():
@@ -311,6 +330,8 @@ class FiedlerEstimator:
         degree_now = sum(w.values())
         self._degree_now = degree_now
         self._least_degree_now = min([degree_now, *(v.degree for v, _ in peers if v.degree >= 0.0)])
+        self._w_now = w
+        self._update_drift([v for v, _ in peers])
         step = self._eps if self._eps * degree_now <= 1.0 else 1.0 / degree_now
         if step < self._eps:
             self.clamped += 1
@@ -429,6 +450,18 @@ class FiedlerEstimator:
             self._snap_gen = self.gen
             self._snaps[period_index] = (self.gen, snap_x, self._table)
 
+    def _update_drift(self, peers: list[EstimatorVars]) -> None:
+        """Own drift of the weights since each recent snapshot, maxed with the neighbours' (flooded)."""
+        now = self._w_now
+        heard: dict[int, float] = {}
+        for v in peers:
+            for p, d in v.drifts:
+                heard[p] = max(heard.get(p, 0.0), d)
+        self._drifts = {
+            p: max(sum(abs(now.get(j, 0.0) - snap.get(j, 0.0)) for j in now.keys() | snap.keys()), heard.get(p, 0.0))
+            for p, snap in self._snap_w.items()
+        }
+
     def _restart_iterate(self, period: int) -> None:
         self.x = float(self.rng.normal())
         self._affine[period] = None
@@ -485,9 +518,24 @@ class FiedlerEstimator:
         current = max(self.round - 1, 0) // self.period
         if current - self._est_period > self.params.max_result_age:
             return False
-        if not self.bounded_now:
+        if not self.bounded_now or not self.settled:
             return False
         return self.residual <= self.params.residual_tol
+
+    @property
+    def settled(self) -> bool:
+        """The weights have moved too little since the result's snapshot to have moved lambda2 much.
+
+        Weyl's inequality: |lambda2(L) - lambda2(L')| <= |L - L'|_2 <= 2 max_k sum_j |A_kj - A'_kj|
+        (Gershgorin on the difference). The max is over the robots heard of so far, itself
+        included, flooded a hop a round from the snapshot on (so the team's drift has reached every
+        robot by the time the period's result has); a robot with no snapshot of that period does
+        not trust the result.
+        """
+        if self.team_size < 2:
+            return True
+        drift = self._drifts.get(self._est_period)
+        return drift is not None and 2.0 * drift <= self.params.drift_tol * self.lambda2
 
     @property
     def bounded_now(self) -> bool:

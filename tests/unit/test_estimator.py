@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from realm_swarm.connectivity import fiedler
-from realm_swarm.estimator import EstimatorVars, FiedlerEstimator
+from realm_swarm.estimator import EstimatorParams, EstimatorVars, FiedlerEstimator
 
 
 def run_rounds(adj: np.ndarray, rounds: int, seed: int = 0, team=None, ests=None):
@@ -113,9 +113,10 @@ def test_an_estimate_above_the_current_degree_bound_is_not_trusted():
     # A path of 5 converges; then the end robot's only edge fades to 0.01 (round a corner). The
     # last result still says ~0.38 for a period or two, but lambda2 <= n/(n-1) min degree =
     # 0.0125 now: the faded robot refutes it at once, its neighbour a round later (when the
-    # degree reaches it).
+    # degree reaches it). The drift test is switched off here: it would refute the result too.
     adj = path(5)
-    ests = run_rounds(adj, 300)
+    no_drift = EstimatorParams(drift_tol=1e9)
+    ests = run_rounds(adj, 300, ests=[FiedlerEstimator(i, 5, np.random.default_rng(i), no_drift) for i in range(5)])
     assert all(e.trusted for e in ests)
     adj[3, 4] = adj[4, 3] = 0.01
     run_rounds(adj, 1, ests=ests)
@@ -127,6 +128,30 @@ def test_an_estimate_above_the_current_degree_bound_is_not_trusted():
     assert all(e.bounded_now for e in ests[:3])  # their one-hop degrees allow it
     run_rounds(adj, 600, ests=ests)
     lam = fiedler(adj)[0]
+    assert all(e.trusted and e.lambda2 == pytest.approx(lam, rel=1e-3) for e in ests)
+
+
+def test_a_result_is_not_trusted_once_the_weights_drifted_past_weyls_bound():
+    # Path of 6. One far edge (0-1) moves after convergence: robot 5 learns of the drift by
+    # flooding, a hop a round, and stops trusting the old result; a change too small to move
+    # lambda2 by 10 % keeps every robot's trust; a fresh result under the new weights is trusted.
+    adj = path(6)
+    ests = run_rounds(adj, 400)
+    lam0 = fiedler(adj)[0]
+    assert all(e.trusted for e in ests)
+    small = adj.copy()
+    small[0, 1] = small[1, 0] = 1.0 + 0.02 * lam0
+    run_rounds(small, 5, ests=ests)
+    assert all(e.settled for e in ests)
+    big = adj.copy()
+    big[0, 1] = big[1, 0] = 0.6
+    run_rounds(big, 1, ests=ests)
+    assert not ests[0].settled and not ests[0].trusted  # its own row moved
+    assert ests[5].settled  # 5 hops away: not heard yet
+    run_rounds(big, 5, ests=ests)
+    assert not ests[5].settled and not ests[5].trusted
+    run_rounds(big, 600, ests=ests)
+    lam = fiedler(big)[0]
     assert all(e.trusted and e.lambda2 == pytest.approx(lam, rel=1e-3) for e in ests)
 
 

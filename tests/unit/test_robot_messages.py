@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 
 import msgpack
 import numpy as np
@@ -92,12 +93,15 @@ def test_est_rejects_bad_results(results, needle):
         Est.from_bytes(payload)
 
 
-def test_est_carries_the_senders_degree_and_an_older_sender_has_none():
-    v = EstimatorVars(3, 1, 42, -0.25, {}, degree=2.75)
-    assert Est.from_bytes(Est(v).to_bytes()).vars.degree == 2.75
+def test_est_carries_the_senders_degree_and_drifts_and_an_older_sender_has_neither():
+    v = EstimatorVars(3, 1, 42, -0.25, {}, degree=2.75, drifts=((4, 0.125), (5, 0.0)))
+    back = Est.from_bytes(Est(v).to_bytes()).vars
+    assert (back.degree, back.drifts) == (2.75, ((4, 0.125), (5, 0.0)))
     raw = msgpack.unpackb(Est(v).to_bytes())
-    del raw["degree"]
-    assert Est.from_bytes(msgpack.packb(raw)).vars.degree == -1.0
+    for key in ("degree", "drifts"):
+        del raw[key]
+    back = Est.from_bytes(msgpack.packb(raw)).vars
+    assert (back.degree, back.drifts) == (-1.0, ())
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -0.5, 1e9, "2", True, None])
@@ -105,6 +109,17 @@ def test_est_rejects_a_bad_degree(value):
     raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {})).to_bytes())
     with pytest.raises(DecodeError, match="degree"):
         Est.from_bytes(msgpack.packb(dict(raw, degree=value)))
+
+
+@pytest.mark.parametrize("drifts", [((1, math.nan),), ((1, -0.5),), ((-1, 0.5),), ((1, 1e9),), ((2, 0.1), (2, 0.2)),
+                                    tuple((p, 0.1) for p in range(5))])
+def test_est_rejects_bad_drifts(drifts):
+    raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {})).to_bytes())
+    packed = b"".join(struct.pack("<qd", p, d) for p, d in drifts)
+    with pytest.raises(DecodeError, match="drifts"):
+        Est.from_bytes(msgpack.packb(dict(raw, drifts=packed)))
+    with pytest.raises(DecodeError, match="drifts"):
+        Est.from_bytes(msgpack.packb(dict(raw, drifts="x")))
 
 
 def test_est_rejects_bad_generations():
