@@ -64,6 +64,13 @@ Terms = tuple[float, float, float, float, float]
 """One robot's snapshot terms: x, x^2, x (L x), (L x)^2, weighted degree."""
 
 
+def _drift(now: dict[int, float], snap: dict[int, float]) -> float:
+    """sum_j |A_ij(now) - A_ij(snapshot)| over both rows' neighbours (0 for the same weights, at once)."""
+    if snap == now:
+        return 0.0
+    return sum(abs(now.get(j, 0.0) - snap.get(j, 0.0)) for j in now.keys() | snap.keys())
+
+
 @dataclass(frozen=True)
 class PeriodResult:
     """What a complete snapshot table of one period gives; identical on every robot that has it."""
@@ -457,10 +464,8 @@ class FiedlerEstimator:
         for v in peers:
             for p, d in v.drifts:
                 heard[p] = max(heard.get(p, 0.0), d)
-        self._drifts = {
-            p: max(sum(abs(now.get(j, 0.0) - snap.get(j, 0.0)) for j in now.keys() | snap.keys()), heard.get(p, 0.0))
-            for p, snap in self._snap_w.items()
-        }
+        # Within a tick of the sync exchange the weights are the snapshot's (a dict compare, not a sum).
+        self._drifts = {p: max(_drift(now, snap), heard.get(p, 0.0)) for p, snap in self._snap_w.items()}
 
     def _restart_iterate(self, period: int) -> None:
         self.x = float(self.rng.normal())
