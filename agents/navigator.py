@@ -70,6 +70,8 @@ class Navigator:
         """In the last stage of two (``planner.last_clearance_m``)."""
         self.options = 0
         """Reachable frontier clusters at the last pick."""
+        self._picked_from: tuple[float, float] | None = None
+        """Where the robot was at its last frontier pick [m; world]."""
         self.plan_ms = 0.0
         self.grown_tick = -(2**62)
         """Tick of the last replan (the cost field is grown from where the robot was then)."""
@@ -111,6 +113,7 @@ class Navigator:
         if not grown:
             log.debug("robot %d: no free cell around its position on its map", self.robot_id)
         if explore is not None and goal is None:
+            self._picked_from = (float(position[0]), float(position[1]))
             target = self.pick_frontier(*explore) if grown else self.target
             goal = (target.x_m, target.y_m) if target is not None else None
         self.plan_goal = goal
@@ -208,6 +211,12 @@ class Navigator:
             if still and pick(still[:1]) is not None:
                 self.left.append((keep[0], keep[1], t_s + e.switch_back_s))
         self.options = len(options)
+        if keep is not None and not options and e.vanished_retry_s > 0.0 and self._picked_from is not None \
+                and math.hypot(keep[0] - self._picked_from[0], keep[1] - self._picked_from[1]) > 1.0:
+            # Unreachable from here on the own map, not reached: not again for a while (the config's why).
+            log.info("robot %d: frontier (%.1f, %.1f) no longer reachable on its map; not picking it for %.0fs",
+                     self.robot_id, keep[0], keep[1], e.vanished_retry_s)
+            self.avoid(keep[0], keep[1], t_s + e.vanished_retry_s)
         # Done means no reachable frontier at all (every one taken by others is not done).
         if options:
             self.no_frontier_since = None

@@ -435,6 +435,13 @@ class ExploreConfig:
     and gave the frontier up, 18 give-ups of the same two frontiers in one run (measured)."""
     done_after_s: float = 3.0
     """A robot reports exploration done after its map shows no reachable frontier this long [s]."""
+    vanished_retry_s: float = 0.0
+    """A target that stops being reachable on the robot's own map while the robot is more than 1 m
+    from it, with no other reachable frontier left, is not picked again by that robot for this long
+    [s] (0: off, the default until it is measured on every world). On the AWS house at 2 m/s four
+    robots took such a frontier in turns for 200 s: each leader's own scans shut the way to it (the
+    planner blocks cells near the own returns) while a teammate's map still showed it open, and
+    every hand-over restarted the stall clock (measured)."""
 
     def __post_init__(self) -> None:
         _positive("explore.hold_s", self.hold_s, allow_zero=True)
@@ -449,6 +456,7 @@ class ExploreConfig:
         _positive("explore.done_after_s", self.done_after_s, allow_zero=True)
         _positive("explore.retry_after_s", self.retry_after_s, allow_zero=True)
         _positive("explore.switch_back_s", self.switch_back_s, allow_zero=True)
+        _positive("explore.vanished_retry_s", self.vanished_retry_s, allow_zero=True)
 
 
 @dataclass(frozen=True)

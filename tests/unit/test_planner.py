@@ -504,3 +504,35 @@ def test_a_robot_does_not_switch_back_to_the_frontier_it_just_left():
     assert at(10.0, 3.0).x_m > 6.0
     nav.done_with(east.x_m, east.y_m)  # reached: what it turned away from on the way is fair game again
     assert nav.left == [] and at(3.0, 4.0).x_m < 6.0
+
+
+def test_a_frontier_that_stops_being_reachable_far_off_is_not_picked_again_for_a_while():
+    from agents.navigator import Navigator
+    from realm_swarm.config import load_config
+
+    # A corridor along y = 6.4 m, unknown past its east end only: one frontier. Its way then reads shut
+    # (a stand-in for the own scan's blocked band at a doorway), then open again (a teammate's map).
+    occ = np.zeros((SPEC.rows, SPEC.cols), bool)
+    occ[27, :] = occ[37, :] = True
+    occ[27:38, 4] = True
+    known = np.zeros_like(occ)
+    known[27:38, 4:60] = True
+    shut = occ.copy()
+    shut[27:38, 40] = True
+    base = ["robots.radius_m=0.15", "explore.enabled=true"]
+
+    def picks(retry_s: float) -> list[bool]:
+        cfg = load_config(None, [*base, f"explore.vanished_retry_s={retry_s}"])
+        out = []
+        for tick, (grid, t_s) in enumerate([(occ, 0.0), (shut, 1.0), (occ, 2.0), (occ, 50.0)]):
+            nav = navs.setdefault(retry_s, Navigator(cfg, 0, _FixedMap(grid, known)))
+            nav.map = _FixedMap(grid, known)
+            nav.replan(tick * 10, np.array([3.0, 6.4]), None, explore=(t_s, [], False, -1))
+            out.append(nav.target is not None)
+        return out
+
+    navs: dict[float, Navigator] = {}
+    assert picks(0.0) == [True, False, True, True]  # off: picked again the moment it reads open
+    assert picks(45.0) == [True, False, False, True]  # on: not until the 45 s have run out
+    with pytest.raises(ValueError, match="vanished_retry_s"):
+        load_config(None, ["explore.vanished_retry_s=-1"])
