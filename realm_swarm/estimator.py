@@ -41,7 +41,10 @@ x is kept across control ticks (warm start). The estimate is ``trusted`` only af
 ``min_periods`` results since the last restart, while the newest result is at most
 ``max_result_age`` periods old and the iterate was near an eigenvector (relative residual
 |L x - lambda2 x| / (lambda2 |x|) below ``residual_tol``): a consistency test, not a
-"every message arrived" test. Until then the controller must hold the robot still. A
+"every message arrived" test; and only while it is consistent with the current graph: within
+Fiedler's bound n / (n - 1) min degree for the current one-hop degrees (``bounded_now``), and with
+the weights drifted too little since the snapshot to have moved lambda2 by ``drift_tol``
+(``settled``, by Weyl's inequality). Until then the controller must hold the robot still. A
 change of team (liveliness) restarts the estimator under a new ``epoch``; robots only
 combine values of the same epoch.
 """
