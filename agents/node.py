@@ -513,6 +513,10 @@ class AgentNode:
             v2_i = v2_all[self.robot_id]
         else:
             lam, trusted, v2_of, v2_i = est.lambda2, est.trusted, est.v2_of, est.v2
+        # With k_c = 0 (the no-connectivity ablation) the command uses no estimate, so nothing is
+        # blind without one: holding still until it is trusted froze that team at its start
+        # (office, depot: it never moved; the ablation measured a team that did not explore).
+        needs_estimate = self.cfg.agent.k_c > 0.0
         if self.position is not None and trusted and self.row is not None:
             if self.row_ids:
                 v2_j = [v2_of(j) for j in self.row_ids]
@@ -521,6 +525,8 @@ class AgentNode:
                     u_c = connectivity_velocity(grad, lam, self.cfg.agent.lambda2_min)
             if self.cfg.agent.controller == "paper":
                 u_n = self._navigation()
+        elif self.cfg.agent.controller == "paper" and not needs_estimate:
+            u_n = self._navigation()
         # A robot alone has no line of sight to keep: nothing to wait for. realm also starts,
         # without u_c, once the estimate has failed to become trusted for start_wait_s (a
         # crowded start can weigh the graph down to lambda2 ~ 1e-3, where power iteration
@@ -538,7 +544,8 @@ class AgentNode:
             u, u_n = self.realm.free_command()
         else:
             k_n = self.cfg.agent.k_n_leader if self.role == "leader" else self.cfg.agent.k_n
-            u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if trusted else u_c * 0
+            moving = trusted or not needs_estimate
+            u = combine_command(u_c, u_n, self.cfg.agent.k_c, k_n, self.cfg.robots.u_max_mps) if moving else u_c * 0
         u = self._body_hold(self._blind_hold(u))
         self.last_uc, self.last_un = u_c, u_n
         self.step_ms = (time.perf_counter() - start) * 1e3

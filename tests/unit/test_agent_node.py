@@ -254,3 +254,19 @@ def test_the_own_scan_reaches_the_map_lazily_but_before_anything_reads_it():
     assert node._unmapped is None
     assert np.array_equal(node.map.fused, ref.map.fused)
     assert node.map.pending == ref.map.pending
+
+
+@pytest.mark.parametrize(("k_c", "moves"), [("1.0", False), ("0.0", True)])
+def test_the_printed_controller_holds_while_untrusted_unless_it_has_no_connectivity_term(k_c, moves):
+    """The no-connectivity ablation (k_c = 0) uses no estimate: waiting for one froze it at its start."""
+    starts = "robots.starts=[[2.0, 2.0], [3.0, 2.0], [17.0, 2.0], [18.0, 2.0]]"
+    t = team(starts, 'radio.model="range+los"', "radio.comm_range_m=30.0", 'agent.controller="paper"',
+             f"agent.k_c={k_c}")
+    t.step()
+    assert t.goal(0, 2.0, 4.0) is None
+    start = t.sim.positions[0].copy()
+    for _ in range(15):
+        entry = t.step()
+    assert not any(tel.trusted for tel in entry.telemetry)  # a split team: never trusted
+    assert (t.sim.positions[0, 1] > start[1] + 0.3) == moves
+    assert t.sim.counters.collisions == 0
