@@ -21,8 +21,11 @@ code and message encodings as the processes; ``InProcessTeam``) and writes
 per scenario and seed: robot 0 by itself with the same goals, the time the team's time is
 compared with. A suite whose robots all have goals of their own names its reference instead,
 ``baseline = "no-los"`` (one of its variants, e.g. the same task without the LoS constraint),
-and no ``alone`` is run. The table (``table.md``, ``table.csv``) aggregates per scenario and
-variant.
+and no ``alone`` is run. ``rate_reference = "no-connectivity"`` (a variant, or ``alone``) adds
+each variant's time to 90 % coverage against that variant's in the same scenario and seed (how
+much slower keeping line of sight explores). The table (``table.md``, ``table.csv``) aggregates
+per scenario and variant; besides the spread it gives the leader's mean speed (in-process runs
+know each robot's role), which tells a convoy whose leader waits from one whose route is longer.
 """
 
 from __future__ import annotations
@@ -76,12 +79,14 @@ class Suite:
     variants: tuple[Variant, ...]
     baseline: str = "alone"
     """The variant every time is compared with: ``alone`` (run automatically) or one of ``variants``."""
+    rate_reference: str | None = None
+    """The variant every time to 90 % coverage is compared with (None: no such column)."""
 
 
 def load_suite(path: Path) -> Suite:
     """Parse and check a suite file."""
     data = read_toml_file(path, "suite", SuiteError)
-    unknown = set(data) - {"seeds", "ticks", "scenario", "variant", "baseline"}
+    unknown = set(data) - {"seeds", "ticks", "scenario", "variant", "baseline", "rate_reference"}
     if unknown:
         raise SuiteError(f"{path}: unknown key(s) {sorted(unknown)}")
     seeds = data.get("seeds", [1])
@@ -122,7 +127,12 @@ def load_suite(path: Path) -> Suite:
     baseline = data.get("baseline", "alone")
     if baseline != "alone" and baseline not in names:
         raise SuiteError(f"{path}: baseline {baseline!r} is not one of the variants {names}")
-    return Suite(tuple(seeds), ticks, scenarios, variants, baseline)
+    reference = data.get("rate_reference")
+    if reference is not None and reference not in (*names, "alone"):
+        raise SuiteError(f"{path}: rate_reference {reference!r} is not 'alone' or one of the variants {names}")
+    if reference == "alone" and baseline != "alone":
+        raise SuiteError(f"{path}: rate_reference 'alone' needs the automatic 'alone' (baseline is {baseline!r})")
+    return Suite(tuple(seeds), ticks, scenarios, variants, baseline, reference)
 
 
 def run_one(config: Path, overrides: list[str], seed: int, ticks: int, progress: Progress | None = None
@@ -137,6 +147,8 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int, progress:
     was_connected = True
     min_lambda2 = np.inf
     spread: list[float] = []
+    leader_speeds: list[float] = []
+    leader_prev: tuple[int, np.ndarray] | None = None
     coverage_at: dict[float, float | None] = {0.9: None, 0.95: None}
     done_at = None
     start = time.perf_counter()
@@ -149,6 +161,10 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int, progress:
         was_connected = bool(truth.connected)
         min_lambda2 = min(min_lambda2, float(truth.lambda2))
         pos = entry.obs.positions
+        if leader_prev is not None:  # what the leader of the tick before did with its command
+            leader_speeds.append(float(np.linalg.norm(pos[leader_prev[0]] - leader_prev[1])) / cfg.run.dt_s)
+        lead = next((n.robot_id for n in team.live_nodes() if n.role == "leader"), -1)
+        leader_prev = (lead, pos[lead].copy()) if lead >= 0 else None
         if pos.shape[0] > 1:
             d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
             spread.append(float(d[np.triu_indices(pos.shape[0], 1)].mean()))
@@ -185,6 +201,9 @@ def run_one(config: Path, overrides: list[str], seed: int, ticks: int, progress:
         "time_to_coverage_90_s": coverage_at[0.9],
         "time_to_coverage_95_s": coverage_at[0.95],
         "spread_mean_m": float(np.mean(spread)) if spread else 0.0,
+        "leader_speed_mean_mps": float(np.mean(leader_speeds)) if leader_speeds else None,
+        "leader_slowed_fraction": (float(np.mean(np.array(leader_speeds) < 0.5 * cfg.agent.nav_speed_mps))
+                                   if leader_speeds else None),
         "exploration": ("complete" if done_at is not None else "incomplete") if cfg.explore.enabled else None,
         "wall_s": round(time.perf_counter() - start, 2),
     }
@@ -198,7 +217,8 @@ def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] |
     """
     suite = load_suite(path)
     if seeds:
-        suite = Suite(tuple(seeds), suite.ticks, suite.scenarios, suite.variants, suite.baseline)
+        suite = Suite(tuple(seeds), suite.ticks, suite.scenarios, suite.variants, suite.baseline,
+                      suite.rate_reference)
     if scenarios is not None:
         picked = set(scenarios.split(","))
         missing = picked - {s.name for s in suite.scenarios}
@@ -206,7 +226,7 @@ def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] |
             raise SuiteError(f"{path}: no scenario(s) {sorted(missing)} in the suite "
                              f"(it has {[s.name for s in suite.scenarios]})")
         suite = Suite(suite.seeds, suite.ticks, tuple(s for s in suite.scenarios if s.name in picked),
-                      suite.variants, suite.baseline)
+                      suite.variants, suite.baseline, suite.rate_reference)
     rows: list[dict[str, Any]] = []
     auto = (Variant("alone", ("robots.count=1",)),) if suite.baseline == "alone" else ()
     jobs = [(s, v) for s in suite.scenarios for v in (*auto, *suite.variants)]
@@ -240,8 +260,8 @@ def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] |
                 "[%d/%d] %s / %s / seed %d: %s  (eta %.0fs)", done, total, scenario.name, variant.name, seed,
                 _short(summary), elapsed / done * (total - done),
             )
-    table = aggregate(rows, suite.baseline)
-    write_table(table, out, suite.baseline)
+    table = aggregate(rows, suite.baseline, suite.rate_reference)
+    write_table(table, out, suite.baseline, suite.rate_reference)
     return table
 
 
@@ -252,16 +272,22 @@ def _short(s: dict[str, Any]) -> str:
             f"collisions {s['collisions']} time {s['done_at_s']}")
 
 
-def aggregate(rows: list[dict[str, Any]], baseline: str = "alone") -> list[dict[str, Any]]:
+def aggregate(rows: list[dict[str, Any]], baseline: str = "alone",
+              rate_reference: str | None = None) -> list[dict[str, Any]]:
     """One row per (scenario, variant): the runs' outcomes and the time against ``baseline``'s.
 
     ``time_vs_alone_max`` keeps its name for every baseline (the CSV's column); the markdown
-    header names the baseline.
+    header names the baseline. ``t90_vs_reference_mean``: the mean over seeds of the time to
+    90 % coverage over ``rate_reference``'s in the same scenario and seed (seeds where either
+    never reached 90 % are left out; None without a reference).
     """
     alone: dict[tuple[str, int], float] = {}
+    ref_t90: dict[tuple[str, int], float] = {}
     for r in rows:
         if r["variant"] == baseline and r.get("done_at_s"):
             alone[(r["scenario"], r["seed"])] = float(r["done_at_s"])
+        if r["variant"] == rate_reference and r.get("status") == "completed" and r.get("time_to_coverage_90_s"):
+            ref_t90[(r["scenario"], r["seed"])] = float(r["time_to_coverage_90_s"])
     out = []
     keys = list(dict.fromkeys((r["scenario"], r["variant"]) for r in rows))
     for scenario, variant in keys:
@@ -270,6 +296,8 @@ def aggregate(rows: list[dict[str, Any]], baseline: str = "alone") -> list[dict[
         finished = [r for r in ok if r.get("done_at_s") is not None]
         ratios = [r["done_at_s"] / alone[(scenario, r["seed"])] for r in finished if (scenario, r["seed"]) in alone]
         conn = [r["connected_fraction"] for r in ok]
+        t90_ratios = [r["time_to_coverage_90_s"] / ref_t90[(scenario, r["seed"])] for r in ok
+                      if r.get("time_to_coverage_90_s") and (scenario, r["seed"]) in ref_t90]
         out.append({
             "scenario": scenario,
             "variant": variant,
@@ -292,6 +320,8 @@ def aggregate(rows: list[dict[str, Any]], baseline: str = "alone") -> list[dict[
             "coverage_min": float(np.min([r["coverage"] for r in ok])) if ok else None,
             "time_to_90_mean_s": _mean([r.get("time_to_coverage_90_s") for r in ok]),
             "spread_mean_m": float(np.mean([r["spread_mean_m"] for r in ok])) if ok else None,
+            "t90_vs_reference_mean": float(np.mean(t90_ratios)) if t90_ratios else None,
+            "leader_speed_mean_mps": _mean([r.get("leader_speed_mean_mps") for r in ok]),
         })
     return out
 
@@ -302,7 +332,8 @@ def _mean(values: list[Any]) -> float | None:
     return float(np.mean(got)) if got else None
 
 
-def write_table(table: list[dict[str, Any]], out: Path, baseline: str = "alone") -> None:
+def write_table(table: list[dict[str, Any]], out: Path, baseline: str = "alone",
+                rate_reference: str | None = None) -> None:
     """``table.csv`` and ``table.md`` in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     if not table:
@@ -311,11 +342,11 @@ def write_table(table: list[dict[str, Any]], out: Path, baseline: str = "alone")
         writer = csv.DictWriter(f, fieldnames=list(table[0]))
         writer.writeheader()
         writer.writerows(table)
-    (out / "table.md").write_text(markdown(table, baseline))
+    (out / "table.md").write_text(markdown(table, baseline, rate_reference))
 
 
-def markdown(table: list[dict[str, Any]], baseline: str = "alone") -> str:
-    """The table as markdown (the time column against ``baseline``)."""
+def markdown(table: list[dict[str, Any]], baseline: str = "alone", rate_reference: str | None = None) -> str:
+    """The table as markdown (the time column against ``baseline``, t90 against ``rate_reference``)."""
     def fmt(v: Any, pct: bool = False) -> str:
         if v is None:
             return "-"
@@ -324,8 +355,13 @@ def markdown(table: list[dict[str, Any]], baseline: str = "alone") -> str:
         return f"{v:.2f}" if isinstance(v, float) else str(v)
 
     head = ("| scenario | variant | N | done | goals | connected mean / min | LoS losses | min lambda2 | collisions "
-            f"| false edges | time [s] | time / {baseline} (max) | coverage mean / min | t90 [s] | spread [m] |")
-    lines = [head, "|" + "---|" * 15]
+            f"| false edges | time [s] | time / {baseline} (max) | coverage mean / min | t90 [s] | spread [m] "
+            "| leader speed [m/s] |")
+    columns = 16
+    if rate_reference is not None:
+        head += f" t90 / {rate_reference} |"
+        columns += 1
+    lines = [head, "|" + "---|" * columns]
     for r in table:
         lines.append(
             f"| {r['scenario']} | {r['variant']} | {fmt(r['robots'])} | {r['all_goals']} | "
@@ -333,6 +369,7 @@ def markdown(table: list[dict[str, Any]], baseline: str = "alone") -> str:
             f"{fmt(r['connected_min'], True)} | {r['los_loss_events']} | {fmt(r['min_true_lambda2'])} | "
             f"{r['collisions']} | {r['false_edges']} | {fmt(r['time_mean_s'])} | "
             f"{fmt(r['time_vs_alone_max'])} | {fmt(r['coverage_mean'], True)} / {fmt(r['coverage_min'], True)} | "
-            f"{fmt(r['time_to_90_mean_s'])} | {fmt(r['spread_mean_m'])} |"
+            f"{fmt(r['time_to_90_mean_s'])} | {fmt(r['spread_mean_m'])} | {fmt(r.get('leader_speed_mean_mps'))} |"
+            + (f" {fmt(r.get('t90_vs_reference_mean'))} |" if rate_reference is not None else "")
         )
     return "\n".join(lines) + "\n"

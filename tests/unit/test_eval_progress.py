@@ -82,3 +82,36 @@ def test_scenarios_can_be_picked_by_name_and_an_unknown_one_is_named(tmp_path):
     assert not (tmp_path / "out" / "tiny").exists()
     with pytest.raises(SuiteError, match=r"no scenario\(s\) \['nope'\] in the suite \(it has \['tiny', 'other'\]\)"):
         run_suite(suite, tmp_path / "out2", show=False, scenarios="nope")
+
+
+def test_time_to_90_is_compared_with_the_rate_reference_of_the_same_seed():
+    rows = [
+        {"scenario": "s", "variant": v, "seed": seed, "status": "completed", "done_at_s": None, "robots": 4,
+         "goals_reached": 0, "goals_total": 0, "connected_fraction": 1.0, "collisions": 0, "false_edges": 0,
+         "guard_cuts": 0, "min_true_lambda2": 1.0, "coverage": 0.95, "spread_mean_m": 3.0,
+         "time_to_coverage_90_s": t90, "leader_speed_mean_mps": speed}
+        for v, seed, t90, speed in (("realm", 1, 300.0, 0.7), ("no-connectivity", 1, 100.0, 0.8),
+                                    ("realm", 2, 200.0, 0.5), ("no-connectivity", 2, 200.0, 0.8),
+                                    ("realm", 3, 150.0, 0.6), ("no-connectivity", 3, None, 0.8))
+    ]
+    table = {r["variant"]: r for r in aggregate(rows, "alone", "no-connectivity")}
+    assert table["realm"]["t90_vs_reference_mean"] == pytest.approx(2.0)  # (3 + 1) / 2; seed 3 has no reference
+    assert table["no-connectivity"]["t90_vs_reference_mean"] == pytest.approx(1.0)
+    assert table["realm"]["leader_speed_mean_mps"] == pytest.approx(0.6)
+    assert aggregate(rows)[0]["t90_vs_reference_mean"] is None
+
+
+def test_a_run_reports_its_leaders_speed_and_the_table_the_rate_against_the_reference(tmp_path):
+    suite = _suite(tmp_path, 'rate_reference = "free"\n')
+    suite.write_text(suite.read_text().replace("ticks = 5", "ticks = 40"))
+    assert load_suite(suite).rate_reference == "free"
+    run_suite(suite, tmp_path / "out", only="realm", show=False)
+    summary = json.loads((tmp_path / "out" / "tiny" / "realm" / "seed1" / "summary.json").read_text())
+    # Robot 0 leads to its goal 4 m away (default 1 m/s limit): it moves, never faster than the limit.
+    assert 0.05 < summary["leader_speed_mean_mps"] <= 1.0 + 1e-9
+    assert 0.0 <= summary["leader_slowed_fraction"] < 1.0
+    head = (tmp_path / "out" / "table.md").read_text().splitlines()[0]
+    assert head.endswith("| leader speed [m/s] | t90 / free |")
+    suite.write_text(suite.read_text().replace('rate_reference = "free"', 'rate_reference = "nope"'))
+    with pytest.raises(SuiteError, match="rate_reference 'nope' is not 'alone' or one of the variants"):
+        load_suite(suite)
