@@ -435,13 +435,14 @@ class ExploreConfig:
     and gave the frontier up, 18 give-ups of the same two frontiers in one run (measured)."""
     done_after_s: float = 3.0
     """A robot reports exploration done after its map shows no reachable frontier this long [s]."""
-    vanished_retry_s: float = 0.0
+    vanished_retry_s: float = 45.0
     """A target that stops being reachable on the robot's own map while the robot is more than 1 m
     from it, with no other reachable frontier left, is not picked again by that robot for this long
-    [s] (0: off, the default until it is measured on every world). On the AWS house at 2 m/s four
-    robots took such a frontier in turns for 200 s: each leader's own scans shut the way to it (the
-    planner blocks cells near the own returns) while a teammate's map still showed it open, and
-    every hand-over restarted the stall clock (measured)."""
+    [s] (0: off). On the AWS house at 2 m/s four robots took such a frontier in turns for 200 s:
+    each leader's own scans shut the way to it (the planner blocks cells near the own returns)
+    while a teammate's map still showed it open, and every hand-over restarted the stall clock
+    (measured). Seed 1 of the office, forest, depot (2 m/s), maze, large and Willow (their suite
+    speeds) and seed 2 of the maze gave the same results with it as without (README)."""
 
     def __post_init__(self) -> None:
         _positive("explore.hold_s", self.hold_s, allow_zero=True)
