@@ -134,15 +134,19 @@ s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.bind((sys.argv[1], int(sys.argv[2])))
 print("ready", flush=True)
 # The sender is a fresh interpreter in another namespace: on a loaded machine its first datagram
-# can come seconds after "ready". Wait long for the first one, then stop after a quiet second.
+# can come seconds after "ready". Wait long for the first one; then stop at the sender's end
+# marker (sent 20 times) or after 10 quiet seconds (a sender descheduled for a second must not
+# end the count early).
 s.settimeout(float(sys.argv[3]))
 got = set()
 try:
     while True:
         data = s.recv(64)
+        if data == b"end":
+            break
         if not data.startswith(b"w"):
             got.add(data)
-        s.settimeout(1.0)
+        s.settimeout(10.0)
 except socket.timeout:
     pass
 print(len(got), flush=True)
@@ -159,6 +163,9 @@ for k in range(30):
 for k in range(int(sys.argv[3])):
     s.sendto(str(k).encode(), (sys.argv[1], int(sys.argv[2])))
     time.sleep(0.0002)
+for k in range(20):
+    s.sendto(b"end", (sys.argv[1], int(sys.argv[2])))
+    time.sleep(0.01)
 """
 
 
@@ -166,7 +173,7 @@ def measured_loss(src: Host, dst: Host, packets: int = 2000, port: int = 9911, f
     """The fraction of ``packets`` UDP datagrams sent from ``src`` that ``dst`` did not receive.
 
     The receiver waits up to ``first_wait_s`` for the first datagram (the sender's start-up), then
-    stops after a quiet second.
+    stops at the sender's end marker or after 10 quiet seconds.
     """
     rx = subprocess.Popen(dst.command([sys.executable, "-c", _PROBE_RX, dst.address, str(port), str(first_wait_s)]),
                           stdout=subprocess.PIPE, text=True)
