@@ -34,7 +34,7 @@ import csv
 import json
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -217,16 +217,14 @@ def run_suite(path: Path, out: Path, only: str | None = None, seeds: list[int] |
     """
     suite = load_suite(path)
     if seeds:
-        suite = Suite(tuple(seeds), suite.ticks, suite.scenarios, suite.variants, suite.baseline,
-                      suite.rate_reference)
+        suite = replace(suite, seeds=tuple(seeds))
     if scenarios is not None:
         picked = set(scenarios.split(","))
         missing = picked - {s.name for s in suite.scenarios}
         if missing:
             raise SuiteError(f"{path}: no scenario(s) {sorted(missing)} in the suite "
                              f"(it has {[s.name for s in suite.scenarios]})")
-        suite = Suite(suite.seeds, suite.ticks, tuple(s for s in suite.scenarios if s.name in picked),
-                      suite.variants, suite.baseline, suite.rate_reference)
+        suite = replace(suite, scenarios=tuple(s for s in suite.scenarios if s.name in picked))
     rows: list[dict[str, Any]] = []
     auto = (Variant("alone", ("robots.count=1",)),) if suite.baseline == "alone" else ()
     jobs = [(s, v) for s in suite.scenarios for v in (*auto, *suite.variants)]
