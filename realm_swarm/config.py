@@ -441,8 +441,8 @@ class ExploreConfig:
     [s] (0: off). On the AWS house at 2 m/s four robots took such a frontier in turns for 200 s:
     each leader's own scans shut the way to it (the planner blocks cells near the own returns)
     while a teammate's map still showed it open, and every hand-over restarted the stall clock
-    (measured). Seed 1 of the office, forest, depot (2 m/s), maze, large and Willow (their suite
-    speeds) and seed 2 of the maze gave the same results with it as without (README)."""
+    (measured). The office, forest and depot (seed 1, at 2 and 0.5 m/s), the maze (seeds 1-2), the
+    large world (seed 1) and Willow (seeds 1-2) gave the same results with it as without (README)."""
 
     def __post_init__(self) -> None:
         _positive("explore.hold_s", self.hold_s, allow_zero=True)
