@@ -2,7 +2,9 @@
 
 Decoding runs for every estimator round from every neighbour (42 times a tick for a robot with
 6 neighbours in the sync exchange), so the checks run on Python tuples, and the parts that are
-flooded unchanged (period results, the sender's A row) are answered from a small cache.
+flooded unchanged (period results, the sender's A row, the table, the drifts) are answered from a
+small cache. Scalar fields take one combined test when they are what a well-formed sender puts
+there; anything else goes through the ``wire`` getters, which convert it or raise naming the field.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import math
 import struct
 from typing import Any
 
-from realm_swarm.estimator import MAX_RESULTS, EstimatorVars, PeriodResult, Terms
+from realm_swarm.estimator import MAX_RESULTS, EstimatorVars, PeriodResult, Terms, make_vars
 from realm_swarm.messages import MAX_ROBOTS
 from realm_swarm.wire import DecodeError, get_float, get_int
 
@@ -24,27 +26,42 @@ def vars_to_wire(v: EstimatorVars) -> dict[str, Any]:
         "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
         "table_ids": struct.pack(f"<{len(ids)}H", *ids), "table_terms": struct.pack(f"<{len(terms)}d", *terms),
         "row": None, "gen": v.gen, "table_period": v.table_period, "table_gen": v.table_gen,
-        "degree": v.degree, "drifts": b"".join(struct.pack(_DRIFT_FORMAT, p, d) for p, d in v.drifts),
-        "results": b"".join(struct.pack(_RESULT_FORMAT, r.period, r.base_gen, r.mean, r.max_dev, r.norm2, r.lambda2,
-                                        r.residual, r.top_degree, r.min_degree) for r in v.results),
+        "degree": v.degree, "drifts": b"".join([_DRIFT.pack(p, d) for p, d in v.drifts]),
+        "results": b"".join([_result_bytes(r) for r in v.results]),
     }
     if v.row is not None:
         row_ids = sorted(v.row)
         out["row"] = [struct.pack(f"<{len(row_ids)}H", *row_ids),
-                      struct.pack(f"<{len(row_ids)}d", *(v.row[j] for j in row_ids))]
+                      struct.pack(f"<{len(row_ids)}d", *map(v.row.__getitem__, row_ids))]
     return out
 
 
 _RESULT_FORMAT = "<2q7d"
 """One period result on the wire: period, base generation, mean, max |x - mean|, |x - mean|^2, lambda2,
 residual (+inf: collapsed), top and least weighted degree."""
-_RESULT_SIZE = struct.calcsize(_RESULT_FORMAT)
+_RESULT = struct.Struct(_RESULT_FORMAT)
+_RESULT_SIZE = _RESULT.size
+
+
+def _result_bytes(r: PeriodResult) -> bytes:
+    """A period result's wire form, packed once per result object and kept on it.
+
+    A robot sends its newest results in every round of several periods, the same objects each
+    time (its own, or those taken from a neighbour: decoded ones carry the bytes they came in).
+    """
+    raw: bytes | None = r.__dict__.get("_wire")
+    if raw is None:
+        raw = _RESULT.pack(r.period, r.base_gen, r.mean, r.max_dev, r.norm2, r.lambda2, r.residual, r.top_degree,
+                           r.min_degree)
+        object.__setattr__(r, "_wire", raw)
+    return raw
 
 
 _PARSED_CACHE = 256
-"""Distinct packed results / weight rows / tables a decoder remembers (``_parse_results``, ``_parse_row``,
-``_parse_table``)."""
+"""Distinct packed results / weight rows / tables / drifts a decoder remembers (``_parse_results``,
+``_parse_row``, ``_parse_table``, ``_parse_drifts``)."""
 _results_seen: dict[bytes, tuple[PeriodResult, ...]] = {}
+_drifts_seen: dict[bytes, tuple[tuple[int, float], ...]] = {}
 _rows_seen: dict[tuple[bytes, bytes], dict[int, float]] = {}
 _tables_seen: dict[tuple[bytes, bytes], dict[int, Terms]] = {}
 
@@ -68,22 +85,21 @@ def _parse_results(k: str, raw: Any) -> tuple[PeriodResult, ...]:
     if not isinstance(raw, bytes) or len(raw) % _RESULT_SIZE or len(raw) > MAX_RESULTS * _RESULT_SIZE:
         raise DecodeError(f"{k}.results: expected at most {MAX_RESULTS} packed results of {_RESULT_SIZE} bytes")
     out = []
-    for period, base, mean, dev, norm2, lam, residual, degree, least in struct.iter_unpack(_RESULT_FORMAT, raw):
+    for at, fields in enumerate(_RESULT.iter_unpack(raw)):
+        period, base, mean, dev, norm2, lam, residual, degree, least = fields
         ok = (0 <= period <= 2**62 and -1 <= base < period and abs(mean) <= 1e150 and 0.0 <= dev <= 1e150
               and 0.0 <= norm2 <= 1e300 and 0.0 <= lam <= 1e6 and residual >= 0.0
               and 0.0 <= least <= degree <= MAX_ROBOTS)
         if not ok:  # NaN fails every comparison
             raise DecodeError(f"{k}.results: a field is NaN, infinite or out of range (period {period})")
-        out.append(PeriodResult(period, base, mean, dev, norm2, lam, residual, degree, least))
+        result = PeriodResult(*fields)
+        object.__setattr__(result, "_wire", raw[at * _RESULT_SIZE:(at + 1) * _RESULT_SIZE])
+        out.append(result)
     if len({r.period for r in out}) != len(out):
         raise DecodeError(f"{k}.results: periods must be distinct")
     parsed = tuple(out)
     _remember(_results_seen, raw, parsed)
     return parsed
-
-
-_TERM_BOUNDS = ((-1e150, 1e150), (0.0, 1e300), (-1e300, 1e300), (0.0, 1e300), (0.0, float(MAX_ROBOTS)))
-"""Allowed range of each table term: x, x^2, x L x, (L x)^2, weighted degree."""
 
 
 def vars_from_wire(k: str, d: Any) -> EstimatorVars:
@@ -97,20 +113,32 @@ def vars_from_wire(k: str, d: Any) -> EstimatorVars:
     raw_ids, raw_terms = d.get("table_ids"), d.get("table_terms")
     hit = _tables_seen.get((raw_ids, raw_terms)) if type(raw_ids) is bytes and type(raw_terms) is bytes else None
     table = dict(hit) if hit is not None else _parse_table(k, raw_ids, raw_terms)
-    return EstimatorVars(
-        get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
-        get_int(k, d, "epoch", 0, 2**62),
-        get_int(k, d, "round", 0, 2**62),
-        get_float(k, d, "x", -1e150, 1e150),
-        table,
-        _parse_row(k, d.get("row")),
-        _optional_int(k, d, "gen"),
-        _optional_int(k, d, "table_period"),
-        _optional_int(k, d, "table_gen"),
-        _parse_results(k, d.get("results")),
-        _optional_degree(k, d),
-        _parse_drifts(k, d.get("drifts", b"")),
-    )
+    robot_id, epoch, round_index, x = _round_header(k, d)
+    row = _parse_row(k, d.get("row"))
+    gen, table_period, table_gen = _generations(k, d)
+    return make_vars(robot_id, epoch, round_index, x, table, row, gen, table_period, table_gen,
+                     _parse_results(k, d.get("results")), _optional_degree(k, d),
+                     _parse_drifts(k, d.get("drifts", b"")))
+
+
+def _round_header(k: str, d: dict[str, Any]) -> tuple[int, int, int, float]:
+    """robot_id, epoch, round and x: one test for well-formed values, else the getters (which raise)."""
+    robot_id, epoch, round_index, x = d.get("robot_id"), d.get("epoch"), d.get("round"), d.get("x")
+    if (type(robot_id) is int and 0 <= robot_id < MAX_ROBOTS and type(epoch) is int and 0 <= epoch <= 2**62
+            and type(round_index) is int and 0 <= round_index <= 2**62
+            and type(x) is float and -1e150 <= x <= 1e150):  # NaN and inf fail the range
+        return robot_id, epoch, round_index, x
+    return (get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1), get_int(k, d, "epoch", 0, 2**62),
+            get_int(k, d, "round", 0, 2**62), get_float(k, d, "x", -1e150, 1e150))
+
+
+def _generations(k: str, d: dict[str, Any]) -> tuple[int, int, int]:
+    """gen, table_period and table_gen (each in [-1, 2^62], absent: -1): one test for well-formed values."""
+    gen, period, table_gen = d.get("gen", -1), d.get("table_period", -1), d.get("table_gen", -1)
+    if (type(gen) is int and -1 <= gen <= 2**62 and type(period) is int and -1 <= period <= 2**62
+            and type(table_gen) is int and -1 <= table_gen <= 2**62):
+        return gen, period, table_gen
+    return _optional_int(k, d, "gen"), _optional_int(k, d, "table_period"), _optional_int(k, d, "table_gen")
 
 
 def _optional_degree(k: str, d: dict[str, Any]) -> float:
@@ -126,20 +154,28 @@ def _optional_degree(k: str, d: dict[str, Any]) -> float:
 
 _DRIFT_FORMAT = "<qd"
 """One flooded drift on the wire: snapshot period, sum_j |A_kj - A_kj(snapshot)|."""
-_DRIFT_SIZE = struct.calcsize(_DRIFT_FORMAT)
+_DRIFT = struct.Struct(_DRIFT_FORMAT)
+_DRIFT_SIZE = _DRIFT.size
 MAX_DRIFTS = 4
 MAX_DRIFT = 2.0 * MAX_ROBOTS * MAX_ROBOTS
 
 
 def _parse_drifts(k: str, raw: Any) -> tuple[tuple[int, float], ...]:
-    """(period, drift) pairs: at most ``MAX_DRIFTS``, periods distinct and >= 0, drifts in [0, MAX_DRIFT]."""
+    """(period, drift) pairs: at most ``MAX_DRIFTS``, periods distinct and >= 0, drifts in [0, MAX_DRIFT].
+
+    Flooded like the results (measured: 85 % of the drifts a robot hears are bytes it has
+    already checked), so cached like them.
+    """
+    if type(raw) is bytes and (hit := _drifts_seen.get(raw)) is not None:
+        return hit
     if not isinstance(raw, bytes) or len(raw) % _DRIFT_SIZE or len(raw) > MAX_DRIFTS * _DRIFT_SIZE:
         raise DecodeError(f"{k}.drifts: expected at most {MAX_DRIFTS} packed (period, drift) pairs")
-    out = tuple(struct.iter_unpack(_DRIFT_FORMAT, raw))
+    out = tuple(_DRIFT.iter_unpack(raw))
     if any(not (0 <= p <= 2**62 and 0.0 <= d <= MAX_DRIFT) for p, d in out):  # NaN fails
         raise DecodeError(f"{k}.drifts: a period is negative or a drift is not in [0, {MAX_DRIFT}]")
     if len({p for p, _ in out}) != len(out):
         raise DecodeError(f"{k}.drifts: periods must be distinct")
+    _remember(_drifts_seen, raw, out)
     return out
 
 
@@ -156,32 +192,33 @@ def _parse_table(k: str, raw_ids: Any, raw_terms: Any) -> dict[int, Terms]:
     if not isinstance(raw_terms, bytes) or len(raw_terms) != 40 * n:
         raise DecodeError(f"{k}.table_terms: expected {n} rows of 5 float64")
     ids = _distinct_ids(f"{k}.table_ids", raw_ids)
-    flat = struct.unpack(f"<{5 * n}d", raw_terms)
-    # A NaN or inf term makes the sum non-finite (terms in range cannot overflow it), and with
-    # the sum finite, min and max of each column decide the ranges (NaN would confuse them).
-    if n and not _terms_in_range(flat):
-        if not all(map(math.isfinite, flat)):
+    rows: tuple[Terms, ...] = tuple(_TERMS.iter_unpack(raw_terms))
+    if not all(map(_terms_in_range, rows)):
+        if not all(map(math.isfinite, struct.unpack(f"<{5 * n}d", raw_terms))):
             raise DecodeError(f"{k}.table_terms: contains NaN or inf")
         raise DecodeError(
             f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
-    table: dict[int, Terms] = {i: flat[5 * r:5 * r + 5] for r, i in enumerate(ids)}
+    table: dict[int, Terms] = dict(zip(ids, rows, strict=True))
     _remember(_tables_seen, (raw_ids, raw_terms), table)
     return dict(table)
 
 
-def _terms_in_range(flat: tuple[float, ...]) -> bool:
-    """Whether every term of a flat (K, 5) table is finite and within ``_TERM_BOUNDS`` (K >= 1).
+_TERMS = struct.Struct("<5d")
+"""One robot's snapshot terms on the wire (``Terms``)."""
 
-    A NaN or inf term makes the sum non-finite (terms in range cannot overflow it); with the
-    sum finite, each column's min and max decide (NaN would confuse them). Unrolled: this runs
-    for every estimator round from every neighbour.
+
+def _terms_in_range(terms: Terms) -> bool:
+    """Whether one robot's terms are in range (NaN fails every comparison).
+
+    x in [-1e150, 1e150], x^2 in [0, 1e300], x L x in [-1e300, 1e300], (L x)^2 in [0, 1e300],
+    weighted degree in [0, MAX_ROBOTS].
+
+    Row by row from ``Struct.iter_unpack`` rather than min and max of the flat table's columns:
+    a new table parsed in 3.0 us instead of 5.5 (7 robots) and 8.6 instead of 12.5 (16, measured).
     """
-    if not math.isfinite(sum(flat)):
-        return False
-    x, x2, xlx, lx2, degree = flat[0::5], flat[1::5], flat[2::5], flat[3::5], flat[4::5]
-    return (-1e150 <= min(x) and max(x) <= 1e150 and 0.0 <= min(x2) and max(x2) <= 1e300
-            and -1e300 <= min(xlx) and max(xlx) <= 1e300 and 0.0 <= min(lx2) and max(lx2) <= 1e300
-            and 0.0 <= min(degree) and max(degree) <= _TERM_BOUNDS[4][1])
+    x, x2, xlx, lx2, degree = terms
+    return (-1e150 <= x <= 1e150 and 0.0 <= x2 <= 1e300 and -1e300 <= xlx <= 1e300 and 0.0 <= lx2 <= 1e300
+            and 0.0 <= degree <= MAX_ROBOTS)
 
 
 def _optional_int(k: str, d: dict[str, Any], name: str) -> int:

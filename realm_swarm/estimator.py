@@ -133,6 +133,23 @@ class EstimatorVars:
     it knows of over the robots k heard so far (flooded a hop a round; ``FiedlerEstimator.settled``)."""
 
 
+def make_vars(robot_id: int, epoch: int, round_index: int, x: float, table: dict[int, Terms],
+              row: dict[int, float] | None, gen: int, table_period: int, table_gen: int,
+              results: tuple[PeriodResult, ...], degree: float, drifts: tuple[tuple[int, float], ...]) -> EstimatorVars:
+    """``EstimatorVars`` of every field, equal to the constructor's and at a third of its cost.
+
+    The frozen dataclass's ``__init__`` sets the 12 fields one ``object.__setattr__`` at a time
+    (measured: 1.9 us against 0.7 us here), and variables are built for every round sent and
+    for every one decoded (49 a tick with 6 neighbours). ``test_make_vars_is_the_constructor``
+    keeps the field list in step with the class.
+    """
+    out = object.__new__(EstimatorVars)
+    out.__dict__.update(robot_id=robot_id, epoch=epoch, round=round_index, x=x, table=table, row=row, gen=gen,
+                        table_period=table_period, table_gen=table_gen, results=results, degree=degree,
+                        drifts=drifts)
+    return out
+
+
 @dataclass(frozen=True)
 class EstimatorParams:
     """Tuning of the estimator."""
@@ -263,9 +280,9 @@ class FiedlerEstimator:
     def vars(self) -> EstimatorVars:
         """The variables to send to the neighbours for the current round."""
         newest = tuple(self._results[p] for p in sorted(self._results)[-MAX_RESULTS:])
-        return EstimatorVars(self.robot_id, self.epoch, self.round, self.x, dict(self._table),
-                             None if self._row is None else dict(self._row), self.gen, self._table_period,
-                             self._snap_gen, newest, self._degree_now, tuple(sorted(self._drifts.items())))
+        return make_vars(self.robot_id, self.epoch, self.round, self.x, dict(self._table),
+                         None if self._row is None else dict(self._row), self.gen, self._table_period,
+                         self._snap_gen, newest, self._degree_now, tuple(sorted(self._drifts.items())))
 
     def set_row(self, weights: dict[int, float]) -> None:
         """This robot's A_ij by neighbour, sent with the next variables (for symmetric weights)."""

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from realm_swarm.connectivity import fiedler
-from realm_swarm.estimator import EstimatorParams, EstimatorVars, FiedlerEstimator
+from realm_swarm.estimator import EstimatorParams, EstimatorVars, FiedlerEstimator, PeriodResult, make_vars
 
 
 def run_rounds(adj: np.ndarray, rounds: int, seed: int = 0, team=None, ests=None):
@@ -236,3 +238,13 @@ def test_a_degree_that_outgrew_eps_never_blows_the_iterate_up():
     assert any(e.clamped > 0 for e in ests)
     run_rounds(weak * 200.0, 40, ests=ests)
     assert all(e.lambda2 == pytest.approx(4.0, rel=1e-6) for e in ests)
+
+
+def test_make_vars_is_the_constructor():
+    values = (3, 7, 40, 0.25, {1: (0.1, 0.01, 0.2, 0.3, 2.0)}, {1: 0.5}, 4, 5, 4,
+              (PeriodResult(5, 4, 0.0, 1.0, 2.0, 0.5, 0.01, 2.0, 1.0),), 1.5, ((5, 0.125),))
+    made, built = make_vars(*values), EstimatorVars(*values)
+    assert made == built and repr(made) == repr(built)
+    assert list(vars(made)) == [f.name for f in dataclasses.fields(EstimatorVars)]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        made.x = 1.0  # type: ignore[misc]
