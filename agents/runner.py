@@ -574,6 +574,9 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
         # Compile the numba kernels before the robot declares itself alive: the sim's lockstep
         # waits for live robots only, and a fresh checkout has no compile cache.
         warm.warm_up(with_map=node.map is not None)
+        # Before the token: in real time the sim's clock starts once every robot is alive, and 16
+        # robots collecting a start-up heap each at that moment missed the first ticks (measured).
+        log.debug("robot %d: %d start-up objects frozen", robot_id, heap.freeze_startup_objects())
         bus = Bus(zenoh_config(cfg.zenoh, role=f"robot-{robot_id}"))
         if vehicle_url is not None:
             vehicle = MavlinkVehicle(cfg, robot_id, vehicle_url, bus.inbox.put)
@@ -581,7 +584,6 @@ def main(cfg: Config, robot_id: int, stop: threading.Event | None = None, vehicl
         runner = AgentRunner(cfg, node, bus, vehicle)
         log.info("robot %d up in swarm %s", robot_id, cfg.run.swarm)
         log.info("robot %d joined: heard %s", robot_id, joining.await_swarm(runner, stop, cfg.zenoh.join_timeout_s))
-        log.debug("robot %d: %d start-up objects frozen", robot_id, heap.freeze_startup_objects())
         robot_runner = runner
         profiling.run_maybe_profiled(f"robot-{robot_id}", lambda: robot_runner.run(stop))
         return 0

@@ -196,6 +196,15 @@ class ZenohConfig:
     join_timeout_s: float = 20.0
     """A robot that has heard neither the sim nor a teammate this long [s, wall] after start-up
     stops with exit code 3 (isolated: e.g. its authentication failed); 0 = wait forever."""
+    shared_memory: bool = False
+    """Zenoh's shared-memory transport (``transport/shared_memory/enabled``; on by default in
+    zenoh 1.x, where puts above 3 KB go through a 16 MB pool between processes on one host). Off
+    here: our messages are a few KB, and each process set its pool up (mlock and page faults
+    in its receive thread, seen with ``perf``) 0.5-1 s after its first large message. With 16
+    robots that happened in all of them at once: their receive threads took 2.1-2.3 of the 2
+    cores for 0.2 s, and ticks 4-11 of every real-time run were missed (0.0-0.1 core without).
+    16 robots, pipelined, real time, 30 s, missed ticks of 300 in alternating runs, on / off:
+    8 / 2, 8 / 93 (the VM slowed down in that run: 0.083 core per robot), 11 / 9, 53 / 5."""
 
     def __post_init__(self) -> None:
         if not 100 <= self.lease_ms <= 600_000:

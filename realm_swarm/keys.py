@@ -59,14 +59,24 @@ class RobotKey:
     topic: str
 
 
+_PARSED: dict[str, RobotKey] = {}
+"""Robot keys parsed so far (a process hears a few per teammate, each many times a second)."""
+_MAX_PARSED = 4096
+
+
 def parse_robot(key: str) -> RobotKey:
     """Parse ``realm/<swarm>/robot/<id>/<topic>``; ValueError if it is not one."""
+    if type(key) is str and (hit := _PARSED.get(key)) is not None:
+        return hit
     parts = str(key).split("/")
     if len(parts) != 5 or parts[0] != "realm" or parts[2] != "robot" or parts[4] not in ROBOT_TOPICS:
         raise ValueError(f"not a robot key: {key!r}")
     if not _ID.fullmatch(parts[3]):
         raise ValueError(f"robot key {key!r}: id must be a non-negative integer")
-    return RobotKey(check_swarm(parts[1]), int(parts[3]), parts[4])
+    parsed = RobotKey(check_swarm(parts[1]), int(parts[3]), parts[4])
+    if type(key) is str and len(_PARSED) < _MAX_PARSED:
+        _PARSED[key] = parsed  # only well-formed keys, and boundedly many: garbage keys are parsed each time
+    return parsed
 
 
 def is_alive(key: str) -> bool:

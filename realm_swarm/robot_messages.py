@@ -250,10 +250,12 @@ def _chunk_ids(d: dict[str, Any]) -> list[tuple[int, int, int, int]]:
     k, raw_ids = MapDelta.KIND, d.get("chunks")
     if not isinstance(raw_ids, bytes) or len(raw_ids) % 32 or len(raw_ids) > 32 * MAX_MAP_CHUNKS:
         raise DecodeError(f"{k}.chunks: expected at most {MAX_MAP_CHUNKS} int64 (owner, row, col, version)")
-    ids = np.frombuffer(raw_ids, dtype="<i8").reshape(-1, 4)
-    if np.any(ids < 0) or np.any(ids[:, 0] >= MAX_ROBOTS) or np.any(ids[:, 1:3] >= 1 << 20):
-        raise DecodeError(f"{k}.chunks: owner, row, col out of range")
-    return [tuple(row) for row in ids.tolist()]
+    rows = [tuple(row) for row in np.frombuffer(raw_ids, dtype="<i8").reshape(-1, 4).tolist()]
+    # Checked in Python: for the few chunks of a delta, numpy's per-call overhead was most of it.
+    for owner, row, col, version in rows:
+        if not (0 <= owner < MAX_ROBOTS and 0 <= row < 1 << 20 and 0 <= col < 1 << 20 and version >= 0):
+            raise DecodeError(f"{k}.chunks: owner, row, col out of range")
+    return rows
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import zenoh
 
@@ -76,9 +76,12 @@ class StallWatch:
         return None
 
 
-@dataclass(frozen=True)
-class Inbound:
-    """A received sample: key, payload bytes, and whether it was a DELETE (liveliness gone)."""
+class Inbound(NamedTuple):
+    """A received sample: key, payload bytes, and whether it was a DELETE (liveliness gone).
+
+    A named tuple, not a frozen dataclass: one is built per sample received, and the tuple
+    is built in C (a frozen dataclass's ``__init__`` sets each field through ``object.__setattr__``).
+    """
 
     key: str
     payload: bytes
@@ -103,6 +106,7 @@ def zenoh_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: lis
     if endpoints_connect:
         conf.insert_json5("connect/endpoints", json.dumps(endpoints_connect))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.shared_memory))
     conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
     # A link handshake that stalls (the other end just resumed from a freeze, or dropped the
     # half-open link) is abandoned after this long and retried; zenoh's 10 s default made a

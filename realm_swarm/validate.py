@@ -37,7 +37,7 @@ def finite_array(
             raise ValueError(f"{name}: last axis must have size in {allowed_d}, got shape {arr.shape}")
     if arr.ndim > 0 and arr.shape[0] < min_rows:
         raise ValueError(f"{name}: needs at least {min_rows} entries, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name}: contains NaN or inf")
     return arr
 

@@ -120,6 +120,37 @@ def visible_single(normals: FloatArray, offsets: FloatArray, q: FloatArray,
 
 
 @njit(cache=True, nogil=True)
+def visible_rows(normals: FloatArray, offsets: FloatArray, q: FloatArray, two_r: float,
+                 out: np.ndarray) -> int:  # pragma: no cover - compiled
+    """``visible_single`` for each row of q (M, D) into ``out`` (M,) bool; 0, or why the queries are bad.
+
+    Returns 1 if a coordinate is NaN or inf, 2 if a row is the viewpoint (``out`` is then
+    incomplete). The rows' flip is computed as the numpy path does (q (2r/|q| - 1)).
+    """
+    dim = q.shape[1]
+    for m in range(q.shape[0]):
+        rho2 = 0.0
+        for d in range(dim):
+            v = q[m, d]
+            if not np.isfinite(v):
+                return 1
+            rho2 += v * v
+        if rho2 == 0.0:
+            return 2
+        scale = two_r / np.sqrt(rho2) - 1.0
+        seen = False
+        for k in range(normals.shape[0]):
+            dot = 0.0
+            for d in range(dim):
+                dot += normals[k, d] * (q[m, d] * scale)
+            if dot - offsets[k] > 0.0:
+                seen = True
+                break
+        out[m] = seen
+    return 0
+
+
+@njit(cache=True, nogil=True)
 def _los_single(normals: FloatArray, scaled_normals: FloatArray, scaled_offsets: FloatArray, q: FloatArray,
                 alpha: float, two_r: float, grad: FloatArray) -> float:  # pragma: no cover - compiled
     """``los_distance`` for one query; writes the gradient into ``grad`` (D,), returns the value.
@@ -172,7 +203,8 @@ def _los_single(normals: FloatArray, scaled_normals: FloatArray, scaled_offsets:
 
 
 def warm_up() -> None:
-    """Compile ``_los_single`` and ``visible_single`` now (numba), not on a robot's first control tick."""
+    """Compile ``_los_single``, ``visible_single`` and ``visible_rows`` now (numba), not on a robot's first tick."""
     normals = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
     SingleQueryKernel(normals, np.full(4, 300.0), 150.0, 1.0).los_distance(np.array([1.0, 0.5]))
     visible_single(normals, np.full(4, 300.0), np.array([1.0, 0.5]), 300.0)
+    visible_rows(normals, np.full(4, 300.0), np.array([[1.0, 0.5]]), 300.0, np.empty(1, dtype=np.bool_))

@@ -227,6 +227,15 @@ class VisibleRegion:
             if not any(values):
                 raise ValueError("q: a query coincides with the viewpoint, where the flip is undefined")
             return bool(distance.visible_single(self._kernel.normals, self._contiguous_offsets, q, 2.0 * self.radius))
+        if isinstance(q, np.ndarray) and q.ndim == 2 and q.shape[1] == self.dim and q.dtype == np.float64:
+            rows = np.ascontiguousarray(q)  # many queries (the guard's ring tests): one compiled pass
+            vis = np.empty(rows.shape[0], dtype=np.bool_)
+            bad = distance.visible_rows(self._kernel.normals, self._contiguous_offsets, rows, 2.0 * self.radius, vis)
+            if bad == 1:
+                raise ValueError("q: contains NaN or inf")
+            if bad == 2:
+                raise ValueError("q: a query coincides with the viewpoint, where the flip is undefined")
+            return vis
         rows, single = self._queries(q)
         flipped = spherical_flip(rows, self.radius)
         vis = distance.facet_distances(self.normals, self.offsets, flipped).max(axis=1) > 0.0

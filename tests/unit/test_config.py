@@ -82,6 +82,7 @@ listen = ["tcp/0.0.0.0:7448"]
 multicast_scouting = false
 lease_ms = 2500
 config_file = "configs/zenoh/tls.json5"
+shared_memory = true
 
 [edges]
 comm_min_m = 6.0
@@ -145,6 +146,7 @@ def test_every_section_is_read_from_the_file(tmp_path: Path) -> None:
         False,
         2500,
         "configs/zenoh/tls.json5",
+        shared_memory=True,
     )
     assert cfg.edges == EdgeParams(6.0, 9.0, 2.0, 0.4, 1.0, 0.5, 0.1, 3.0, 1.5, "softmin", 2.0, 4.0, "dstar")
 

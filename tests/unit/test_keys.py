@@ -216,3 +216,18 @@ def test_largest_and_zero_ids_parse() -> None:
     assert parse_robot("realm/blue/robot/0/goal") == RobotKey("blue", 0, "goal")
     assert parse_robot("realm/blue/robot/999999/est").robot_id == 999_999
     assert parse_alive("realm/blue/alive/0") == 0
+
+
+def test_parsed_keys_are_remembered_and_bad_ones_are_rejected_every_time() -> None:
+    key = "realm/memo/robot/7/state"
+    first = parse_robot(key)
+    assert parse_robot(key) is first and first == RobotKey("memo", 7, "state")
+    for bad in ("realm/memo/robot/07/state", "realm/memo/robot/7/nope", "realm/m emo/robot/7/state"):
+        for _ in range(2):  # never remembered: rejected again with the same reason
+            with pytest.raises(ValueError):
+                parse_robot(bad)
+        assert bad not in keys._PARSED
+    before = len(keys._PARSED)
+    for k in range(keys._MAX_PARSED + 10):
+        parse_robot(f"realm/flood/robot/{k}/odom")
+    assert len(keys._PARSED) <= max(before, keys._MAX_PARSED)  # bounded whatever keys arrive

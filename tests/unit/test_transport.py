@@ -94,3 +94,10 @@ def test_a_drain_that_keeps_the_newest_skips_superseded_samples_and_keeps_the_or
         assert handled[-1].payload == b"4" and bus.superseded["r/scan"] == 2
     finally:
         bus.close()
+
+
+def test_zenoh_shared_memory_is_off_unless_asked_for() -> None:
+    import json
+
+    assert json.loads(zenoh_config(ZenohConfig()).get_json("transport/shared_memory/enabled")) is False
+    assert json.loads(zenoh_config(ZenohConfig(shared_memory=True)).get_json("transport/shared_memory/enabled"))

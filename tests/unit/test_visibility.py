@@ -71,6 +71,25 @@ def test_single_query_visibility_equals_the_batched_answer_and_rejects_what_it_r
         region.is_visible(np.zeros(2))
 
 
+def test_many_query_kernel_answers_as_the_facet_matrix_does_and_rejects_bad_rows():
+    # is_visible of an (M, 2) float64 array runs one compiled pass; the facet-matrix path it
+    # replaced (other inputs still take it) is the reference.
+    for seed in range(4):
+        _, _, _, region = scene_region(seed)
+        q = np.random.default_rng(10 + seed).uniform(-11, 11, (400, 2))
+        flipped = spherical_flip(q, region.radius)
+        reference = (flipped @ region.normals.T - region.offsets).max(axis=1) > 0.0
+        fast = region.is_visible(q)
+        assert fast.dtype == np.bool_ and fast.shape == (400,) and 0 < fast.sum() < 400
+        assert fast.tolist() == reference.tolist()
+        assert region.is_visible(q[:, :][::2]).tolist() == reference[::2].tolist()  # a strided view
+    assert region.is_visible(np.empty((0, 2))).shape == (0,)
+    bad_rows = {"NaN or inf": [[1.0, 2.0], [np.inf, 1.0]], "viewpoint": [[1.0, 2.0], [0.0, 0.0]]}
+    for why, rows in bad_rows.items():
+        with pytest.raises(ValueError, match=why):
+            region.is_visible(np.array(rows))
+
+
 def test_flip_is_an_involution_and_its_jacobian_matches_differences():
     q = np.array([3.0, -2.0, 1.0])
     np.testing.assert_allclose(spherical_flip(spherical_flip(q[None], 150.0), 150.0)[0], q)
