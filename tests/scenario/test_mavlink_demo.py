@@ -3,7 +3,8 @@
 ``realm launch configs/demo.toml --lockstep --mavlink BASE``: the sim exposes robot i on UDP
 127.0.0.1:BASE+i; each robot process runs ``--vehicle mavlink:udpout:127.0.0.1:BASE+i`` (odometry from
 LOCAL_POSITION_NED + ATTITUDE, scans from OBSTACLE_DISTANCE, commands as SET_POSITION_TARGET_LOCAL_NED).
-About 75 s of wall time here.
+About 75 s of wall time here. No recorder and no plots (``tests/integration/test_viz.py`` covers
+those): the recorder alone took about 30 % of a core in this lockstep run.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def test_demo_over_mavlink_keeps_true_los_on_every_tick_and_reaches_every_goal(t
     out = tmp_path / "run"
     base = free_udp_base(4)
     args = [sys.executable, "-m", "realm_swarm.cli", "launch", str(DEMO), "--lockstep", "--mavlink", str(base),
-            "--out", str(out), "--set", f'run.swarm="t{uuid.uuid4().hex[:8]}"']
+            "--out", str(out), "--no-record", "--no-plots", "--set", f'run.swarm="t{uuid.uuid4().hex[:8]}"']
     done = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-3000:]
     summary = json.loads((out / "summary.json").read_text())

@@ -30,7 +30,8 @@ def runs(tmp_path_factory, request):
     overrides = [f"run.duration_s={TICKS / 10}", f'run.swarm="t{uuid.uuid4().hex[:8]}"',
                  f'agent.controller="{request.param}"']
     out = tmp / "run"
-    args = [sys.executable, "-m", "realm_swarm.cli", "launch", str(DEMO), "--lockstep", "--out", str(out)]
+    args = [sys.executable, "-m", "realm_swarm.cli", "launch", str(DEMO), "--lockstep", "--out", str(out),
+            "--no-record", "--no-plots"]  # the recorder and plots have tests of their own (test_viz)
     for o in overrides:
         args += ["--set", o]
     done = subprocess.run(args, capture_output=True, text=True, timeout=600)
