@@ -183,7 +183,8 @@ class ZenohConfig:
     lease_ms: int = 1000
     """Link lease [ms]: a frozen peer is noticed after about this long (Zenoh's default is 10000)."""
     config_file: str = ""
-    """A Zenoh JSON5 config file applied first (TLS, access control); the keys above override it."""
+    """A Zenoh JSON5 config file applied first (TLS, access control); ``mode``, the endpoints,
+    ``multicast_scouting``, ``lease_ms`` and ``shared_memory`` here override it."""
     launch_topology: Literal["star", "mesh"] = "star"
     """How ``realm launch`` wires its processes on loopback when the config names no endpoints:
     ``star`` (each robot a Zenoh client of the sim, which routes: 17 links for 16 robots, about
