@@ -109,7 +109,12 @@ def visible_single(normals: FloatArray, offsets: FloatArray, q: FloatArray,
     rho2 = 0.0
     for d in range(q.shape[0]):
         rho2 += q[d] * q[d]
-    scale = two_r / np.sqrt(rho2) - 1.0
+    return _outside(normals, offsets, q, two_r / np.sqrt(rho2) - 1.0)
+
+
+@njit(cache=True, nogil=True)
+def _outside(normals: FloatArray, offsets: FloatArray, q: FloatArray, scale: float) -> bool:  # pragma: no cover
+    """Whether the flip q * scale of one query q (D,) lies outside some facet (n_k . q' - b_k > 0)."""
     for k in range(normals.shape[0]):
         dot = 0.0
         for d in range(q.shape[0]):
@@ -137,16 +142,7 @@ def visible_rows(normals: FloatArray, offsets: FloatArray, q: FloatArray, two_r:
             rho2 += v * v
         if rho2 == 0.0:
             return 2
-        scale = two_r / np.sqrt(rho2) - 1.0
-        seen = False
-        for k in range(normals.shape[0]):
-            dot = 0.0
-            for d in range(dim):
-                dot += normals[k, d] * (q[m, d] * scale)
-            if dot - offsets[k] > 0.0:
-                seen = True
-                break
-        out[m] = seen
+        out[m] = _outside(normals, offsets, q[m], two_r / np.sqrt(rho2) - 1.0)
     return 0
 
 
