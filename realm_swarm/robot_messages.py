@@ -12,7 +12,7 @@ import math
 import struct
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -120,33 +120,58 @@ class State:
         if role not in ("leader", "follower"):
             raise DecodeError(f"{k}.role: {role!r} is not 'leader' or 'follower'")
         team, records = _team_table(k, d.get("team", b""))
-        msg = cls(
-            get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1),
-            get_int(k, d, "tick", 0, MAX_TICK),
-            get_float(k, d, "t_s", 0.0),
-            get_float(k, d, "x_m", -1e6, 1e6),
-            get_float(k, d, "y_m", -1e6, 1e6),
-            get_float(k, d, "yaw_rad", -100.0, 100.0),
-            region,
-            get_float(k, d, "gamma", 0.0, 1.0),
-            role,  # type: ignore[arg-type]
-            get_float(k, d, "goal_dist_m", -1.0, 1e7),
-            get_float(k, d, "lambda2_est", 0.0, 1e6),
-            get_bool(k, d, "trusted"),
-            None if d.get("est") is None else vars_from_wire(f"{k}.est", d["est"]),
-            get_int(k, d, "hops", -1, MAX_ROBOTS),
-            get_float(k, d, "route_cost", -1.0, 1e9),
-            get_int(k, d, "parent", -1, MAX_ROBOTS - 1),
-            get_int(k, d, "trail_seq", 0, 2**62),
-            _trail_bytes(k, d.get("trail")),
-            team,
-            get_int(k, d, "pull", -1, MAX_ROBOTS - 1),
-        )
-        object.__setattr__(msg, "_team", records)
+        scalars = _state_scalars(d)
+        if scalars is None:  # something is not what a well-formed sender puts there: the getters say what
+            scalars = (
+                get_int(k, d, "robot_id", 0, MAX_ROBOTS - 1), get_int(k, d, "tick", 0, MAX_TICK),
+                get_float(k, d, "t_s", 0.0), get_float(k, d, "x_m", -1e6, 1e6), get_float(k, d, "y_m", -1e6, 1e6),
+                get_float(k, d, "yaw_rad", -100.0, 100.0), get_float(k, d, "gamma", 0.0, 1.0),
+                get_float(k, d, "goal_dist_m", -1.0, 1e7), get_float(k, d, "lambda2_est", 0.0, 1e6),
+                get_bool(k, d, "trusted"), get_int(k, d, "hops", -1, MAX_ROBOTS),
+                get_float(k, d, "route_cost", -1.0, 1e9),
+                get_int(k, d, "parent", -1, MAX_ROBOTS - 1), get_int(k, d, "trail_seq", 0, 2**62),
+                get_int(k, d, "pull", -1, MAX_ROBOTS - 1),
+            )
+        robot_id, tick, t_s, x_m, y_m, yaw, gamma, goal_dist, lam, trusted, hops, route, parent, seq, pull = scalars
+        est = None if d.get("est") is None else vars_from_wire(f"{k}.est", d["est"])
+        # Every field set at once, as the constructor would (its 20 frozen setattrs cost 4 us a state;
+        # ``_STATE_FIELDS`` is the class's own field list, in order).
+        msg = object.__new__(cls)
+        msg.__dict__.update(zip(_STATE_FIELDS, (
+            robot_id, tick, t_s, x_m, y_m, yaw, region, gamma, role, goal_dist, lam, trusted, est, hops, route,
+            parent, seq, _trail_bytes(k, d.get("trail")), team, pull), strict=True))
+        msg.__dict__["_team"] = records
         if msg.est is not None and msg.est.robot_id != msg.robot_id:
             raise DecodeError(f"{k}.est.robot_id: {msg.est.robot_id} in robot {msg.robot_id}'s state")
         msg.visible_region()
         return msg
+
+
+_STATE_FIELDS = tuple(f.name for f in fields(State))
+
+
+def _state_scalars(d: dict[str, Any]) -> tuple[Any, ...] | None:
+    """A state's 15 scalar fields when each has the type and range a well-formed sender gives it, else None.
+
+    One combined test per field (NaN and inf fail the ranges) instead of 15 getter calls:
+    every linked neighbour's state is decoded every tick (up to 15 at 16 robots). Anything else
+    (an int where a float belongs, a bad value) goes through the getters, which convert or raise.
+    """
+    g = d.get
+    robot_id, tick, hops, parent = g("robot_id"), g("tick"), g("hops"), g("parent")
+    seq, pull = g("trail_seq"), g("pull")
+    t_s, x, y, yaw, gamma = g("t_s"), g("x_m"), g("y_m"), g("yaw_rad"), g("gamma")
+    goal_dist, lam, route, trusted = g("goal_dist_m"), g("lambda2_est"), g("route_cost"), g("trusted")
+    if (type(robot_id) is int and 0 <= robot_id < MAX_ROBOTS and type(tick) is int and 0 <= tick <= MAX_TICK
+            and type(hops) is int and -1 <= hops <= MAX_ROBOTS and type(parent) is int and -1 <= parent < MAX_ROBOTS
+            and type(seq) is int and 0 <= seq <= 2**62 and type(pull) is int and -1 <= pull < MAX_ROBOTS
+            and type(t_s) is float and 0.0 <= t_s < math.inf and type(x) is float and -1e6 <= x <= 1e6
+            and type(y) is float and -1e6 <= y <= 1e6 and type(yaw) is float and -100.0 <= yaw <= 100.0
+            and type(gamma) is float and 0.0 <= gamma <= 1.0 and type(goal_dist) is float and -1.0 <= goal_dist <= 1e7
+            and type(lam) is float and 0.0 <= lam <= 1e6 and type(route) is float and -1.0 <= route <= 1e9
+            and type(trusted) is bool):
+        return robot_id, tick, t_s, x, y, yaw, gamma, goal_dist, lam, trusted, hops, route, parent, seq, pull
+    return None
 
 
 MAX_TRAIL_POINTS = 256

@@ -38,6 +38,28 @@ def test_state_round_trips_and_its_region_decodes():
     assert back.visible_region().is_visible(np.array([1.0, 0.0]))
 
 
+
+def test_every_state_field_comes_back_in_its_place_and_ints_in_float_fields_too():
+    # Distinct values in every field: a decoder that set one field from another's value fails.
+    trail = np.array([[1.0, 2.0], [3.0, 4.0]], dtype="<f4").tobytes()
+    s = state(hops=3, route_cost=12.5, parent=4, trail_seq=99, trail=trail, pull=5, gamma=0.25, goal_dist_m=-1.0)
+    back = State.from_bytes(s.to_bytes())
+    assert back == s
+    names = [f.name for f in dataclasses.fields(State)]
+    assert [getattr(back, n) for n in names] == [getattr(s, n) for n in names]
+    assert back.team_records() == s.team_records()
+    # A sender that writes integral numbers as msgpack ints (another implementation) decodes the same.
+    d = msgpack.unpackb(s.to_bytes(), raw=False)
+    d.update(x_m=3, t_s=1, route_cost=-1)
+    back = State.from_bytes(msgpack.packb(d, use_bin_type=True))
+    assert (back.x_m, back.t_s, back.route_cost) == (3.0, 1.0, -1.0) and type(back.x_m) is float
+    # Bad scalars are still named (the checks behind the fast path).
+    for key, value in (("tick", -1), ("hops", 17.0), ("pull", -2), ("trusted", 1), ("yaw_rad", math.inf),
+                       ("t_s", math.nan), ("lambda2_est", -0.5), ("robot_id", True)):
+        bad = dict(d, **{key: value})
+        with pytest.raises(DecodeError, match=f"state.{key}"):
+            State.from_bytes(msgpack.packb(bad, use_bin_type=True))
+
 @pytest.mark.parametrize(
     ("change", "needle"),
     [({"role": "boss"}, "state.role"), ({"gamma": 1.5}, "state.gamma"), ({"region": b"junk"}, "state.region"),
