@@ -91,12 +91,16 @@ class VisibleRegion:
         lse_alpha: float,
         flipped_vertices: FloatArray,
         triangles: IntArray | None = None,
+        rounded: bool = False,
     ) -> VisibleRegion:
-        """Build from facets this module computed itself (inputs already validated)."""
+        """Build from facets this module computed itself (inputs already validated).
+
+        ``rounded``: the normals and offsets are float32 values already (``ring_facets``), kept as given.
+        """
         self = cls.__new__(cls)
         self.radius, self.max_range, self.lse_alpha = float(radius), float(max_range), float(lse_alpha)
-        self.normals = normals.astype(np.float32).astype(np.float64)
-        self.offsets = offsets.astype(np.float32).astype(np.float64)
+        self.normals = normals if rounded else normals.astype(np.float32).astype(np.float64)
+        self.offsets = offsets if rounded else offsets.astype(np.float32).astype(np.float64)
         self._flipped_vertices = flipped_vertices
         self._triangles = triangles
         self._ring = None
@@ -195,7 +199,7 @@ class VisibleRegion:
         verts, normals, offsets = ring_facets(bins, steps, origin, radius, max_range, ANGLE_BINS, RANGE_STEPS)
         if verts.shape[0] < 3:
             raise ValueError(f"ring: {verts.shape[0]} distinct vertices; a region needs at least 3")
-        region = cls._trusted(normals, offsets, radius, max_range, lse_alpha, verts)
+        region = cls._trusted(normals, offsets, radius, max_range, lse_alpha, verts, rounded=True)
         region._ring = (bins, steps, origin)
         return region
 

@@ -54,9 +54,10 @@ def _ring_facets(bins: np.ndarray, steps: np.ndarray, origin: int, two_r: float,
         ex, ey = verts[q, 0] - verts[m, 0], verts[q, 1] - verts[m, 1]
         length = np.hypot(ex, ey)
         nx, ny = ey / length, -ex / length  # the edge turned clockwise: outward for a ccw ring
-        normals[m, 0] = nx
-        normals[m, 1] = ny
-        offsets[m] = nx * verts[m, 0] + ny * verts[m, 1]
+        # Rounded through float32 here, as the region keeps them (what the wire would carry).
+        normals[m, 0] = np.float64(np.float32(nx))
+        normals[m, 1] = np.float64(np.float32(ny))
+        offsets[m] = np.float64(np.float32(nx * verts[m, 0] + ny * verts[m, 1]))
     return verts, normals, offsets
 
 
@@ -66,10 +67,14 @@ def ring_facets(bins: np.ndarray, steps: np.ndarray, origin: int, radius: float,
 
     Vertex m sits at angle bin ``bins[m]`` and flipped range 2r - ``steps[m]`` x step; the
     viewpoint is inserted at ring position ``origin`` (-1: not a vertex); repeated
-    vertices are dropped. Fewer than 3 vertices is the caller's error to raise.
+    vertices are dropped. Fewer than 3 vertices is the caller's error to raise. ``bins`` and
+    ``steps`` are uint16, as the wire carries them (passed on without a copy). Normals and offsets
+    come rounded through float32, as the region keeps them.
     """
-    return _ring_facets(np.ascontiguousarray(bins, dtype=np.int64), np.ascontiguousarray(steps, dtype=np.int64),
-                        int(origin), 2.0 * radius, max_range / range_steps, 2.0 * np.pi / angle_bins)
+    if bins.dtype != np.uint16 or steps.dtype != np.uint16:
+        raise TypeError(f"ring_facets: bins and steps must be uint16, got {bins.dtype} and {steps.dtype}")
+    return _ring_facets(np.ascontiguousarray(bins), np.ascontiguousarray(steps), int(origin), 2.0 * radius,
+                        max_range / range_steps, 2.0 * np.pi / angle_bins)
 
 
 @njit(cache=True, nogil=True)

@@ -4,6 +4,7 @@ from scipy.spatial import ConvexHull
 
 from realm_swarm import synthetic
 from realm_swarm.visibility import VisibleRegion, flip_jacobian, spherical_flip
+from realm_swarm.visibility.ring_jit import ring_facets
 
 from .helpers import MAX_RANGE, RADIUS, central_difference, scan_polygon_reference, scene_region
 
@@ -364,3 +365,30 @@ def test_all_beams_without_return_and_an_empty_cloud_still_give_a_closed_region(
     region = VisibleRegion.from_points(np.zeros((0, 3)), 10.0, 150.0)
     assert region.is_visible(np.array([0.0, 0.0, 9.0]))
     assert not region.is_visible(np.array([0.0, 0.0, 11.0]))
+
+
+def test_ring_facets_are_the_ring_s_edges_rounded_through_float32_and_take_uint16_only():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        k = int(rng.integers(3, 400))
+        bins = np.sort(rng.choice(65536, size=k, replace=False)).astype(np.uint16)
+        steps = rng.integers(1, 65536, size=k).astype(np.uint16)
+        origin = int(rng.integers(-1, k + 1))
+        verts, normals, offsets = ring_facets(bins, steps, origin, RADIUS, MAX_RANGE, 65536, 65535)
+        # Reference: the vertices in numpy, the origin inserted, repeats dropped, edges turned clockwise.
+        ang = bins * (2.0 * np.pi / 65536) - np.pi
+        rho = 2.0 * RADIUS - steps * (MAX_RANGE / 65535)
+        pts = np.column_stack((rho * np.cos(ang), rho * np.sin(ang)))
+        if origin >= 0:
+            pts = np.insert(pts, origin, [0.0, 0.0], axis=0)
+        pts = pts[np.any(pts != np.roll(pts, 1, axis=0), axis=1)]
+        np.testing.assert_allclose(verts, pts, rtol=1e-12, atol=1e-9)
+        edge = np.roll(pts, -1, axis=0) - pts
+        n = np.column_stack((edge[:, 1], -edge[:, 0])) / np.linalg.norm(edge, axis=1)[:, None]
+        np.testing.assert_allclose(normals, n, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(offsets, np.sum(n * pts, axis=1), rtol=1e-6, atol=1e-5)
+        # Already float32 values: rounding them again changes nothing.
+        assert np.array_equal(normals.astype(np.float32).astype(np.float64), normals)
+        assert np.array_equal(offsets.astype(np.float32).astype(np.float64), offsets)
+    with pytest.raises(TypeError, match="uint16"):
+        ring_facets(bins.astype(np.int64), steps, -1, RADIUS, MAX_RANGE, 65536, 65535)
