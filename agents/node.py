@@ -671,9 +671,9 @@ class AgentNode:
         """Replan when due; when exploring, that re-picks the frontier target (not while holding one)."""
         if self.nav is None or self.position is None or not self.nav.due(self.tick):
             return
-        self.flush_map()
         slot = self.slot
         if self.exploring and (slot is None or slot.reached_at_s is None):
+            self.flush_map()
             records = self._records()
             picks = [Pick(r.robot, r.x_m, r.y_m, r.cost_m) for r in records if r.has(HAS_TARGET)]
             dropped = [(r.dropped_x_m, r.dropped_y_m) for r in records
@@ -700,6 +700,9 @@ class AgentNode:
             # it). Growing it every 10 ticks on every follower
             # cost 11-25 ms each time (measured; most of a follower's real-time budget).
             return
+        # Only now: a robot with nothing to plan for leaves its scan to be integrated after its
+        # command is out (measured: 0.29 ms of a goal-less follower's 3.7 ms control step).
+        self.flush_map()
         self.nav.replan(self.tick, self.position, (goal.x_m, goal.y_m) if goal is not None else None,
                         returns=self.obstacles, toward=self.realm.plan_hint())
 

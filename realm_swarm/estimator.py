@@ -233,6 +233,9 @@ class FiedlerEstimator:
     _snap_w: dict[int, dict[int, float]] = field(default_factory=dict)
     """Own symmetrised weights at each recent period's snapshot."""
     _drifts: dict[int, float] = field(default_factory=dict)
+    _own_drift: tuple[dict[int, float], dict[int, dict[int, float]], dict[int, float]] = (
+        field(default_factory=lambda: ({}, {}, {})))
+    """(weights, the snapshot weights by period (the same dicts), own drift by period) of the last sums."""
     """Team drift known since each recent period's snapshot (own and flooded), by period."""
 
     def __post_init__(self) -> None:
@@ -276,6 +279,7 @@ class FiedlerEstimator:
         self._w_now = {}
         self._snap_w = {}
         self._drifts = {}
+        self._own_drift = ({}, {}, {})
 
     def vars(self) -> EstimatorVars:
         """The variables to send to the neighbours for the current round."""
@@ -306,7 +310,9 @@ class FiedlerEstimator:
             if held is None or held.round <= v.round:
                 self._heard[j] = v
             for res in v.results:
-                self._learn(res)
+                # (_learn's own first test, inline: most flooded results are known already.)
+                if res.period not in self._results and res.period > self.gen:
+                    self._learn(res)
         period_index = self.round // self.period
         phase = self.round % self.period
         self._apply_due(period_index)
@@ -317,7 +323,7 @@ class FiedlerEstimator:
                 if j not in allowed or self.round - v.round > self.params.reuse_rounds:
                     continue
                 self.reused += 1
-            xj = self._carry(v.x, v.gen)
+            xj = v.x if v.gen == self.gen else self._carry(v.x, v.gen)
             if xj is not None:
                 peers.append((v, xj))
         # Symmetric weights: the mean of both ends' values (a neighbour silent this round: our half).
@@ -478,14 +484,25 @@ class FiedlerEstimator:
             self._snaps[period_index] = (self.gen, snap_x, self._table)
 
     def _update_drift(self, peers: list[EstimatorVars]) -> None:
-        """Own drift of the weights since each recent snapshot, maxed with the neighbours' (flooded)."""
+        """Own drift of the weights since each recent snapshot, maxed with the neighbours' (flooded).
+
+        Within a tick of the sync exchange the weights are the same in every round, and most
+        neighbours forward the same drifts: the own sums are remembered while the weights and
+        the snapshots stay the same, and each distinct drifts tuple is read once.
+        """
         now = self._w_now
         heard: dict[int, float] = {}
-        for v in peers:
-            for p, d in v.drifts:
-                heard[p] = max(heard.get(p, 0.0), d)
-        # Within a tick of the sync exchange the weights are the snapshot's (a dict compare, not a sum).
-        self._drifts = {p: max(_drift(now, snap), heard.get(p, 0.0)) for p, snap in self._snap_w.items()}
+        for drifts in {v.drifts for v in peers}:
+            for p, d in drifts:
+                if d > heard.get(p, -1.0):
+                    heard[p] = d
+        memo_now, memo_snaps, own = self._own_drift
+        snaps = self._snap_w
+        if (memo_now != now or memo_snaps.keys() != snaps.keys()
+                or any(memo_snaps[p] is not snap for p, snap in snaps.items())):
+            own = {p: _drift(now, snap) for p, snap in snaps.items()}
+            self._own_drift = (now, dict(snaps), own)
+        self._drifts = {p: max(d, heard.get(p, 0.0)) for p, d in own.items()}
 
     def _restart_iterate(self, period: int) -> None:
         self.x = float(self.rng.normal())
