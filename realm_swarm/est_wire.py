@@ -13,15 +13,17 @@ import math
 import struct
 from typing import Any
 
-from realm_swarm.estimator import MAX_RESULTS, EstimatorVars, PeriodResult, Terms, make_vars
+from realm_swarm.estimator import MAX_RESULTS, MAX_REUSED, EstimatorVars, PeriodResult, Terms, make_vars
 from realm_swarm.messages import MAX_ROBOTS
 from realm_swarm.wire import DecodeError, get_float, get_int
 
 
 def vars_to_wire(v: EstimatorVars) -> dict[str, Any]:
-    """Wire form of estimator variables: the table as uint16 ids and float64 (K, 5) terms."""
+    """Wire form of estimator variables: the table as uint16 ids and float64 (K, 6) terms."""
     ids = sorted(v.table)
     terms = [x for i in ids for x in v.table[i]]
+    if len(terms) != 6 * len(ids):
+        raise ValueError(f"est.table: every robot's terms must be 6 numbers, got {len(terms)} for {len(ids)}")
     out: dict[str, Any] = {
         "robot_id": v.robot_id, "epoch": v.epoch, "round": v.round, "x": v.x,
         "table_ids": struct.pack(f"<{len(ids)}H", *ids), "table_terms": struct.pack(f"<{len(terms)}d", *terms),
@@ -36,11 +38,13 @@ def vars_to_wire(v: EstimatorVars) -> dict[str, Any]:
     return out
 
 
-_RESULT_FORMAT = "<2q7d"
+_RESULT_FORMAT = "<2q8d"
 """One period result on the wire: period, base generation, mean, max |x - mean|, |x - mean|^2, lambda2,
-residual (+inf: collapsed), top and least weighted degree."""
+residual (+inf: collapsed), top and least weighted degree, values reused."""
 _RESULT = struct.Struct(_RESULT_FORMAT)
 _RESULT_SIZE = _RESULT.size
+_OLD_RESULT = struct.Struct("<2q7d")
+"""An older sender's result: without the reused count (taken as 1: unknown, so no momentum)."""
 
 
 def _result_bytes(r: PeriodResult) -> bytes:
@@ -52,7 +56,7 @@ def _result_bytes(r: PeriodResult) -> bytes:
     raw: bytes | None = r.__dict__.get("_wire")
     if raw is None:
         raw = _RESULT.pack(r.period, r.base_gen, r.mean, r.max_dev, r.norm2, r.lambda2, r.residual, r.top_degree,
-                           r.min_degree)
+                           r.min_degree, r.reused)
         object.__setattr__(r, "_wire", raw)
     return raw
 
@@ -82,18 +86,23 @@ def _parse_results(k: str, raw: Any) -> tuple[PeriodResult, ...]:
         return ()
     if isinstance(raw, bytes) and (hit := _results_seen.get(raw)) is not None:
         return hit
-    if not isinstance(raw, bytes) or len(raw) % _RESULT_SIZE or len(raw) > MAX_RESULTS * _RESULT_SIZE:
+    layout = _RESULT
+    if isinstance(raw, bytes) and raw and len(raw) % _RESULT_SIZE and not len(raw) % _OLD_RESULT.size:
+        layout = _OLD_RESULT
+    if not isinstance(raw, bytes) or len(raw) % layout.size or len(raw) > MAX_RESULTS * layout.size:
         raise DecodeError(f"{k}.results: expected at most {MAX_RESULTS} packed results of {_RESULT_SIZE} bytes")
     out = []
-    for at, fields in enumerate(_RESULT.iter_unpack(raw)):
-        period, base, mean, dev, norm2, lam, residual, degree, least = fields
+    for at, fields in enumerate(layout.iter_unpack(raw)):
+        period, base, mean, dev, norm2, lam, residual, degree, least, *rest = fields
+        reused = rest[0] if rest else 1.0
         ok = (0 <= period <= 2**62 and -1 <= base < period and abs(mean) <= 1e150 and 0.0 <= dev <= 1e150
               and 0.0 <= norm2 <= 1e300 and 0.0 <= lam <= 1e6 and residual >= 0.0
-              and 0.0 <= least <= degree <= MAX_ROBOTS)
+              and 0.0 <= least <= degree <= MAX_ROBOTS and 0.0 <= reused <= MAX_ROBOTS * MAX_REUSED)
         if not ok:  # NaN fails every comparison
             raise DecodeError(f"{k}.results: a field is NaN, infinite or out of range (period {period})")
-        result = PeriodResult(*fields)
-        object.__setattr__(result, "_wire", raw[at * _RESULT_SIZE:(at + 1) * _RESULT_SIZE])
+        result = PeriodResult(period, base, mean, dev, norm2, lam, residual, degree, least, reused)
+        if layout is _RESULT:
+            object.__setattr__(result, "_wire", raw[at * _RESULT_SIZE:(at + 1) * _RESULT_SIZE])
         out.append(result)
     if len({r.period for r in out}) != len(out):
         raise DecodeError(f"{k}.results: periods must be distinct")
@@ -180,7 +189,9 @@ def _parse_drifts(k: str, raw: Any) -> tuple[tuple[int, float], ...]:
 
 
 def _parse_table(k: str, raw_ids: Any, raw_terms: Any) -> dict[int, Terms]:
-    """The flooded snapshot table: uint16 ids and (K, 5) float64 terms, checked; remembered by its bytes.
+    """The flooded snapshot table: uint16 ids and (K, 6) float64 terms, checked; remembered by its bytes.
+
+    An older sender's (K, 5) terms (without the reused count) are read with a count of 1 (unknown).
 
     A period's table is the same in most rounds and from most neighbours (measured: 7 distinct
     tables in the 42 estimator messages of a tick, 7 robots), so a table already validated is
@@ -189,36 +200,43 @@ def _parse_table(k: str, raw_ids: Any, raw_terms: Any) -> dict[int, Terms]:
     if not isinstance(raw_ids, bytes) or len(raw_ids) % 2 or len(raw_ids) > 2 * MAX_ROBOTS:
         raise DecodeError(f"{k}.table_ids: expected at most {MAX_ROBOTS} uint16 ids")
     n = len(raw_ids) // 2
-    if not isinstance(raw_terms, bytes) or len(raw_terms) != 40 * n:
-        raise DecodeError(f"{k}.table_terms: expected {n} rows of 5 float64")
+    if not isinstance(raw_terms, bytes) or len(raw_terms) not in (48 * n, 40 * n):
+        raise DecodeError(f"{k}.table_terms: expected {n} rows of 6 float64")
     ids = _distinct_ids(f"{k}.table_ids", raw_ids)
-    rows: tuple[Terms, ...] = tuple(_TERMS.iter_unpack(raw_terms))
+    rows: tuple[Terms, ...]
+    if len(raw_terms) == 48 * n:
+        rows = tuple(_TERMS.iter_unpack(raw_terms))
+    else:
+        rows = tuple((x, x2, xlx, lx2, degree, 1.0) for x, x2, xlx, lx2, degree in _OLD_TERMS.iter_unpack(raw_terms))
     if not all(map(_terms_in_range, rows)):
-        if not all(map(math.isfinite, struct.unpack(f"<{5 * n}d", raw_terms))):
+        if not all(map(math.isfinite, struct.unpack(f"<{len(raw_terms) // 8}d", raw_terms))):
             raise DecodeError(f"{k}.table_terms: contains NaN or inf")
         raise DecodeError(
-            f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS})")
+            f"{k}.table_terms: a term is outside its range (x^2, (L x)^2 >= 0; degree <= {MAX_ROBOTS};"
+            f" reused in [0, {MAX_REUSED:.0f}])")
     table: dict[int, Terms] = dict(zip(ids, rows, strict=True))
     _remember(_tables_seen, (raw_ids, raw_terms), table)
     return dict(table)
 
 
-_TERMS = struct.Struct("<5d")
+_TERMS = struct.Struct("<6d")
 """One robot's snapshot terms on the wire (``Terms``)."""
+_OLD_TERMS = struct.Struct("<5d")
+"""An older sender's terms: without the reused count."""
 
 
 def _terms_in_range(terms: Terms) -> bool:
     """Whether one robot's terms are in range (NaN fails every comparison).
 
     x in [-1e150, 1e150], x^2 in [0, 1e300], x L x in [-1e300, 1e300], (L x)^2 in [0, 1e300],
-    weighted degree in [0, MAX_ROBOTS].
+    weighted degree in [0, MAX_ROBOTS], reused in [0, MAX_REUSED].
 
     Row by row from ``Struct.iter_unpack`` rather than min and max of the flat table's columns:
     a new table parsed in 3.0 us instead of 5.5 (7 robots) and 8.6 instead of 12.5 (16, measured).
     """
-    x, x2, xlx, lx2, degree = terms
+    x, x2, xlx, lx2, degree, reused = terms
     return (-1e150 <= x <= 1e150 and 0.0 <= x2 <= 1e300 and -1e300 <= xlx <= 1e300 and 0.0 <= lx2 <= 1e300
-            and 0.0 <= degree <= MAX_ROBOTS)
+            and 0.0 <= degree <= MAX_ROBOTS and 0.0 <= reused <= MAX_REUSED)
 
 
 def _optional_int(k: str, d: dict[str, Any], name: str) -> int:

@@ -60,11 +60,15 @@ import numpy as np
 COLLAPSED_NORM2 = 1e-20
 """Per robot: a snapshot |x - mean x|^2 at most this (x is rescaled to O(1) each period) has collapsed."""
 
+MAX_REUSED = 1e6
+"""Cap of one robot's reused count in its snapshot terms (``Terms``)."""
+
 MAX_RESULTS = 3
 """Results a robot sends each round (its newest ones): a few periods of slack for a lossy link."""
 
-Terms = tuple[float, float, float, float, float]
-"""One robot's snapshot terms: x, x^2, x (L x), (L x)^2, weighted degree."""
+Terms = tuple[float, float, float, float, float, float]
+"""One robot's snapshot terms: x, x^2, x (L x), (L x)^2, weighted degree, and the neighbour values it
+stepped with reused from earlier rounds since its previous snapshot (lost or late messages)."""
 
 
 def _drift(now: dict[int, float], snap: dict[int, float]) -> float:
@@ -94,6 +98,10 @@ class PeriodResult:
     """Largest weighted degree in the snapshot (sets eps)."""
     min_degree: float = math.inf
     """Smallest weighted degree in the snapshot: lambda2 <= n / (n - 1) min degree (Fiedler's bound)."""
+    reused: float = 1.0
+    """Neighbour values reused by the whole team in the period before the snapshot (a sum over the
+    table). Only a period with none turns momentum on for the next (the same decision on every
+    robot: mixed steps have no common eigenvector). 1: unknown (an older sender)."""
 
     @property
     def collapsed(self) -> bool:
@@ -168,6 +176,20 @@ class EstimatorParams:
     """Trusted only while the newest result is from at most this many periods before the current one."""
     max_step: float = 0.25
     """eps lambda2 is kept at most this (eps from the previous result), so x changes slowly per round."""
+    momentum_kappa: float = 1.5
+    """Momentum (0: off). Each round x <- (1 + beta) P x - beta x_prev: a mode of P of eigenvalue mu
+    grows as the larger root of r^2 - (1 + beta) mu r + beta = 0, so constants are kept (r = 1) and
+    every mode below the threshold mu_beta = 2 sqrt(beta) / (1 + beta) decays at sqrt(beta), while
+    those above keep real roots that separate faster than mu does (Chebyshev-like). beta puts the
+    threshold at 1 - kappa eps lambda2_est: the estimate is a Rayleigh quotient, never below the
+    true lambda2, so v2 stays above the threshold for any kappa > 1 (at kappa = 1 a converged
+    estimate would put it on the threshold, with no separation left). Fixed random graphs, rounds
+    to 1 %, median of 5: 8 robots 64 -> 40, 16 robots 144 -> 80."""
+    momentum_max: float = 0.6
+    """Largest beta. High modes decay at sqrt(beta) a round instead of at once, and the residual test
+    weighs them by lambda_k / lambda2: uncapped (beta up to 0.95 at lambda2 ~ 0.005) the estimate came
+    out right but its residual never passed (8 robots in motion, in process: trusted on 0 % of
+    robot-ticks; 0.3 cap: 44.5 %, 0.6: 46.0 %, 0.8: 11.0 %; no momentum: 5.0 %)."""
     drift_tol: float = 0.1
     """Trusted only while 2 max_k sum_j |A_kj - A_kj(snapshot)| <= drift_tol lambda2: by Weyl's inequality
     that bounds how far lambda2 has moved since the snapshot its result came from."""
@@ -198,6 +220,14 @@ class FiedlerEstimator:
     """Times the iterate could not follow the team's deflations and started again from a random x."""
     clamped: int = 0
     """Rounds whose step was cut to 1 / (own weighted degree): the degree had outgrown eps."""
+    _x_prev: float = 0.0
+    """The iterate one round before (momentum)."""
+    _beta: float = 0.0
+    """Momentum from the last result applied (``EstimatorParams.momentum_kappa``)."""
+    _reused_at_snap: int = -1
+    """``reused`` at the own last snapshot (-1: none since the restart)."""
+    _snap_stale: float = 0.0
+    """The own last snapshot's reused term."""
     _v2: float = 0.0
     _v2_ok: bool = False
     _v2_all: dict[int, float] = field(default_factory=dict)
@@ -255,6 +285,10 @@ class FiedlerEstimator:
         self.round = 0
         # A random start has a component along v2 with probability 1.
         self.x = float(self.rng.normal())
+        self._x_prev = self.x
+        self._beta = 0.0
+        self._reused_at_snap = -1
+        self._snap_stale = 1.0
         self.gen = -1
         self._v2 = 0.0
         self._v2_ok = False
@@ -339,10 +373,14 @@ class FiedlerEstimator:
             self._snap_on_time = phase == 0
             self._snap_gen = self.gen
             self._snap_raw = (self.x, lx, degree)
+            # Reuse since the previous snapshot; none before the first one: unknown (counts as 1).
+            stale = float(min(self.reused - self._reused_at_snap, MAX_REUSED)) if self._reused_at_snap >= 0 else 1.0
+            self._reused_at_snap = self.reused
+            self._snap_stale = stale
             # A late snapshot is from a later power step than the others': keep it out of
             # every table (they come out incomplete, so nobody uses this period), but still
             # forward the others' terms.
-            own = {self.robot_id: (self.x, self.x * self.x, self.x * lx, lx * lx, degree)}
+            own = {self.robot_id: (self.x, self.x * self.x, self.x * lx, lx * lx, degree, stale)}
             self._table = own if self._snap_on_time else {}
             self._snaps[period_index] = (self.gen, self.x if self._snap_on_time else math.nan, self._table)
             self._snap_w[period_index] = w
@@ -368,7 +406,12 @@ class FiedlerEstimator:
         step = self._eps if self._eps * degree_now <= 1.0 else 1.0 / degree_now
         if step < self._eps:
             self.clamped += 1
-        self.x -= step * lx
+        moved = self.x - step * lx
+        if self._beta > 0.0 and step == self._eps:
+            # (Not on a clamped round: there the plain step keeps x within its neighbours' range.)
+            moved = (1.0 + self._beta) * moved - self._beta * self._x_prev
+        self._x_prev = self.x
+        self.x = moved
         if phase == self.period - 1:
             self._finish_period(period_index)
         self.round += 1
@@ -379,25 +422,29 @@ class FiedlerEstimator:
         self.complete = self._snap_on_time and len(self._table) == n
         if not self.complete or period_index in self._results:
             return
-        terms = np.array(list(self._table.values()))
+        # In robot id order: the same sums to the last bit on every robot (a table's merge order
+        # differs from robot to robot), so every robot steps with the same eps and beta.
+        terms = np.array([self._table[rid] for rid in sorted(self._table)])
         k = terms.shape[0]
         sum_x, sum_x2, sum_xlx, sum_lx2 = (float(s) for s in terms[:, :4].sum(axis=0))
         mean = sum_x / k
         norm2 = sum_x2 - k * mean * mean
         top_degree = float(terms[:, 4].max())
         min_degree = float(terms[:, 4].min())
+        reused = float(terms[:, 5].sum())
         max_dev = float(np.max(np.abs(terms[:, 0] - mean)))
         if n >= 2 and norm2 <= COLLAPSED_NORM2 * k:
             # The iterate has no non-constant part left: P = I - eps L can annihilate v2 (a pair has
             # eps lambda2 = 1), and after a partition heals each side's x may be 0. Its Rayleigh
             # quotient means nothing: untrusted, and start again from a random x.
-            res = PeriodResult(period_index, self._snap_gen, mean, 0.0, 0.0, 0.0, math.inf, top_degree, min_degree)
+            res = PeriodResult(period_index, self._snap_gen, mean, 0.0, 0.0, 0.0, math.inf, top_degree, min_degree,
+                               reused)
         elif n >= 2 and norm2 > 0.0:
             lam = max(sum_xlx / norm2, 0.0)
             # |L x - lambda x| / (lambda |x|): how far the iterate is from an eigenvector.
             spread = max(sum_lx2 / norm2 - lam**2, 0.0)
             res = PeriodResult(period_index, self._snap_gen, mean, max_dev, norm2, lam,
-                               math.sqrt(spread) / max(lam, 1e-12), top_degree, min_degree)
+                               math.sqrt(spread) / max(lam, 1e-12), top_degree, min_degree, reused)
         else:
             return
         self._learn(res)
@@ -454,6 +501,7 @@ class FiedlerEstimator:
             shift = math.floor(math.log2(dev)) if dev > 0.0 else 0
             scale = math.ldexp(1.0, -shift)
             self.x = (self.x - offset) * scale
+            self._x_prev = (self._x_prev - offset) * scale
             self._affine[p] = (self.gen, offset, scale)
             self.gen = p
             if res.top_degree > 1e-9:
@@ -465,6 +513,7 @@ class FiedlerEstimator:
                     # round is then close to the current one (measured: a still 4-robot team with
                     # all-pairs links, rho = 0.33, stepped with values 3-80x too large at 20 % loss).
                     self._eps = min(self._eps, self.params.max_step / res.lambda2)
+                self._beta = self._momentum(res.lambda2 if not res.collapsed and res.reused == 0.0 else 0.0)
         for old in [g for g in self._affine if g < self.gen - 4 * MAX_RESULTS]:
             del self._affine[old]
         if self._table_period == period_index and self._snap_on_time and self._snap_gen != self.gen:
@@ -478,7 +527,8 @@ class FiedlerEstimator:
                 self._table = {}
             else:
                 snap_x, lx = carried, lx * factor
-                self._table = {self.robot_id: (snap_x, snap_x * snap_x, snap_x * lx, lx * lx, degree)}
+                self._table = {self.robot_id: (snap_x, snap_x * snap_x, snap_x * lx, lx * lx, degree,
+                                               self._snap_stale)}
                 self._snap_raw = (snap_x, lx, degree)
             self._snap_gen = self.gen
             self._snaps[period_index] = (self.gen, snap_x, self._table)
@@ -504,8 +554,17 @@ class FiedlerEstimator:
             self._own_drift = (now, dict(snaps), own)
         self._drifts = {p: max(d, heard.get(p, 0.0)) for p, d in own.items()}
 
+    def _momentum(self, lambda2: float) -> float:
+        """The momentum beta for a result's lambda2 at the current eps (``EstimatorParams.momentum_kappa``); 0: none."""
+        kappa = self.params.momentum_kappa
+        mu = 1.0 - kappa * self._eps * lambda2
+        if kappa <= 0.0 or lambda2 <= 0.0 or not 0.0 < mu < 1.0:
+            return 0.0
+        return min(((1.0 - math.sqrt(1.0 - mu * mu)) / mu) ** 2, self.params.momentum_max)
+
     def _restart_iterate(self, period: int) -> None:
         self.x = float(self.rng.normal())
+        self._x_prev = self.x
         self._affine[period] = None
         self.gen = period
 

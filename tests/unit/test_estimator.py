@@ -241,10 +241,55 @@ def test_a_degree_that_outgrew_eps_never_blows_the_iterate_up():
 
 
 def test_make_vars_is_the_constructor():
-    values = (3, 7, 40, 0.25, {1: (0.1, 0.01, 0.2, 0.3, 2.0)}, {1: 0.5}, 4, 5, 4,
+    values = (3, 7, 40, 0.25, {1: (0.1, 0.01, 0.2, 0.3, 2.0, 0.0)}, {1: 0.5}, 4, 5, 4,
               (PeriodResult(5, 4, 0.0, 1.0, 2.0, 0.5, 0.01, 2.0, 1.0),), 1.5, ((5, 0.125),))
     made, built = make_vars(*values), EstimatorVars(*values)
     assert made == built and repr(made) == repr(built)
     assert list(vars(made)) == [f.name for f in dataclasses.fields(EstimatorVars)]
     with pytest.raises(dataclasses.FrozenInstanceError):
         made.x = 1.0  # type: ignore[misc]
+
+
+def _rounds_to_one_percent(adj: np.ndarray, params: EstimatorParams, limit: int = 4000) -> int:
+    n = adj.shape[0]
+    lam = fiedler(adj)[0]
+    ests = [FiedlerEstimator(i, n, np.random.default_rng(i), params) for i in range(n)]
+    for r in range(1, limit + 1):
+        run_rounds(adj, 1, ests=ests)
+        if all(abs(e.lambda2 - lam) <= 0.01 * lam for e in ests):
+            return r
+    return limit
+
+
+def test_momentum_converges_faster_on_weak_graphs_and_every_robot_steps_with_the_same_beta():
+    rng = np.random.default_rng(5)
+    graphs = [random_weighted(12, rng) for _ in range(4)]
+    plain = [_rounds_to_one_percent(a, EstimatorParams(momentum_kappa=0.0)) for a in graphs]
+    fast = [_rounds_to_one_percent(a, EstimatorParams()) for a in graphs]
+    assert sum(fast) < 0.75 * sum(plain), (plain, fast)
+    ests = [FiedlerEstimator(i, 12, np.random.default_rng(i)) for i in range(12)]
+    used = False
+    for _ in range(200):
+        run_rounds(graphs[0], 1, ests=ests)
+        betas = {e._beta for e in ests}
+        assert len(betas) == 1  # one recurrence for the team: mixed steps share no eigenvector
+        used = used or betas.pop() > 0.0
+    assert used and all(e.trusted for e in ests)
+
+
+def test_momentum_stays_off_while_the_team_reuses_values():
+    """A lost message is stood in for by an older value; its error would ring on under momentum, so a
+    period whose table counts any reuse turns it off for the team (the same result everywhere)."""
+    adj = random_weighted(6, np.random.default_rng(3))
+    n = 6
+    rng = np.random.default_rng(1)
+    ests = [FiedlerEstimator(i, n, np.random.default_rng(i)) for i in range(n)]
+    for _ in range(300):
+        msgs = {e.robot_id: e.vars() for e in ests}
+        for e in ests:
+            i = e.robot_id
+            heard = {j: msgs[j] for j in range(n) if j != i and adj[i, j] > 0 and rng.random() >= 0.2}
+            e.update({j: float(adj[i, j]) for j in range(n) if adj[i, j] > 0}, heard)
+        assert all(e._beta == 0.0 for e in ests)
+    assert all(e.reused > 0 for e in ests)
+    assert max(res.reused for e in ests for res in e._results.values()) > 0

@@ -71,20 +71,20 @@ def test_state_rejects_bad_fields(change, needle):
 
 
 def test_est_round_trips():
-    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5), 0: (0.5, 0.25, -0.2, 0.3, 2.0)})
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5, 0.0), 0: (0.5, 0.25, -0.2, 0.3, 2.0, 4.0)})
     back = Est.from_bytes(Est(v).to_bytes()).vars
     assert back == v
 
 
 def _result(period: int, **change: float) -> PeriodResult:
     fields = {"mean": 0.1, "max_dev": 1.2, "norm2": 2.0, "lambda2": 0.6, "residual": 0.01, "top_degree": 2.0,
-              "min_degree": 1.0, **change}
+              "min_degree": 1.0, "reused": 0.0, **change}
     return PeriodResult(period, period - 1, **fields)
 
 
 def test_est_round_trips_generations_and_flooded_results():
     collapsed = _result(9, max_dev=0.0, norm2=0.0, lambda2=0.0, residual=math.inf)
-    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5)}, {0: 0.5}, gen=9, table_period=10,
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5, 0.0)}, {0: 0.5}, gen=9, table_period=10,
                       table_gen=9, results=(_result(8), collapsed))
     back = Est.from_bytes(Est(v).to_bytes()).vars
     assert back == v and back.results[1].collapsed
@@ -152,12 +152,12 @@ def test_est_rejects_bad_generations():
 
 
 def test_est_rejects_malformed_tables():
-    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5)})
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5, 0.0)})
     raw = msgpack.unpackb(Est(v).to_bytes())
     for key, value, needle in [
-        ("table_terms", np.array([[1.0, -1.0, 0.0, 0.0, 1.0]]).tobytes(), "outside its range"),  # x^2 < 0
-        ("table_terms", np.array([[np.nan, 1.0, 0.0, 0.0, 1.0]]).tobytes(), "NaN"),
-        ("table_terms", b"\x00" * 24, "rows of 5"),
+        ("table_terms", np.array([[1.0, -1.0, 0.0, 0.0, 1.0, 0.0]]).tobytes(), "outside its range"),  # x^2 < 0
+        ("table_terms", np.array([[np.nan, 1.0, 0.0, 0.0, 1.0, 0.0]]).tobytes(), "NaN"),
+        ("table_terms", b"\x00" * 24, "rows of 6"),
         ("table_ids", b"\x03", "uint16"),
         ("table_ids", np.array([9999], dtype="<u2").tobytes(), "below"),
         ("table_ids", [3], "uint16"),
@@ -166,16 +166,17 @@ def test_est_rejects_malformed_tables():
         bad[key] = value
         with pytest.raises(DecodeError, match=needle):
             Est.from_bytes(msgpack.packb(bad))
-    two = dict(raw, table_ids=np.array([3, 3], dtype="<u2").tobytes(), table_terms=np.zeros(10).tobytes())
+    two = dict(raw, table_ids=np.array([3, 3], dtype="<u2").tobytes(), table_terms=np.zeros(12).tobytes())
     with pytest.raises(DecodeError, match="distinct"):
         Est.from_bytes(msgpack.packb(two))
 
 
-@pytest.mark.parametrize("column", range(5))
+@pytest.mark.parametrize("column", range(6))
 @pytest.mark.parametrize("value", [-1e301, 1e301, math.inf, -math.inf, math.nan])
 def test_est_rejects_a_bad_term_in_any_column_of_any_row(column, value):
-    terms = np.array([[0.5, 0.25, -0.2, 0.3, 2.0], [-0.25, 0.0625, 0.1, 0.2, 1.5], [0.1, 0.01, 0.0, 0.0, 1.0]])
-    raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {0: (0.0,) * 5})).to_bytes())
+    terms = np.array([[0.5, 0.25, -0.2, 0.3, 2.0, 0.0], [-0.25, 0.0625, 0.1, 0.2, 1.5, 3.0],
+                      [0.1, 0.01, 0.0, 0.0, 1.0, 0.0]])
+    raw = msgpack.unpackb(Est(EstimatorVars(3, 1, 42, -0.25, {0: (0.0,) * 6})).to_bytes())
     for row in range(3):
         bad = terms.copy()
         bad[row, column] = value
@@ -188,7 +189,7 @@ def test_est_rejects_a_bad_term_in_any_column_of_any_row(column, value):
 
 
 def test_flooded_results_and_rows_decoded_again_are_equal_and_not_shared():
-    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5)}, {0: 0.5, 7: 0.25}, gen=9,
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5, 0.0)}, {0: 0.5, 7: 0.25}, gen=9,
                       table_period=10, table_gen=9, results=(_result(8), _result(9)))
     payload = Est(v).to_bytes()
     first = Est.from_bytes(payload).vars
@@ -206,10 +207,10 @@ def test_flooded_results_and_rows_decoded_again_are_equal_and_not_shared():
 
 
 def test_a_flooded_table_decoded_again_is_equal_and_not_shared_and_a_changed_one_is_checked_again():
-    terms = {0: (0.5, 0.25, -0.2, 0.3, 2.0), 3: (-0.25, 0.0625, 0.1, 0.2, 1.5)}
+    terms = {0: (0.5, 0.25, -0.2, 0.3, 2.0, 0.0), 3: (-0.25, 0.0625, 0.1, 0.2, 1.5, 0.0)}
     payload = Est(EstimatorVars(3, 1, 42, -0.25, dict(terms))).to_bytes()
     first = Est.from_bytes(payload).vars
-    first.table[0] = (9.0,) * 5  # a receiver that changes what it got does not change what the next one gets
+    first.table[0] = (9.0,) * 6  # a receiver that changes what it got does not change what the next one gets
     del first.table[3]
     assert Est.from_bytes(payload).vars.table == terms
     raw = msgpack.unpackb(payload)
@@ -222,7 +223,7 @@ def test_a_flooded_table_decoded_again_is_equal_and_not_shared_and_a_changed_one
 
 def test_state_carries_estimator_variables_for_the_pipelined_exchange():
     region = VisibleRegion.from_scan(np.full(36, 5.0), np.linspace(-np.pi, np.pi, 36, endpoint=False), 10.0, 150.0)
-    v = EstimatorVars(2, 7, 11, 0.5, {2: (0.5, 0.25, 0.1, 0.2, 1.0), 0: (-0.1, 0.01, 0.0, 0.0, 2.0)})
+    v = EstimatorVars(2, 7, 11, 0.5, {2: (0.5, 0.25, 0.1, 0.2, 1.0, 0.0), 0: (-0.1, 0.01, 0.0, 0.0, 2.0, 0.0)})
     state = State(2, 10, 1.0, 1.0, 2.0, 0.0, region.to_bytes(), 1.0, "leader", 3.0, 0.4, True, v)
     back = State.from_bytes(state.to_bytes())
     assert back.est == v and back == state
@@ -357,3 +358,16 @@ def test_a_remembered_los_distance_is_the_computed_one_and_its_gradient_a_copy()
     v3, g3 = fresh.los_distance(q)
     assert v1 == v2 == v3 and np.array_equal(g2, g3)
     assert region.los_distance(-q)[0] == fresh.los_distance(-q)[0]
+
+
+def test_an_older_senders_tables_and_results_without_the_reused_count_read_as_unknown():
+    v = EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5, 0.0)}, results=(_result(8),))
+    raw = msgpack.unpackb(Est(v).to_bytes())
+    old_terms = np.array([[-0.25, 0.0625, 0.1, 0.2, 1.5]]).tobytes()  # 5 float64 a row
+    old_result = struct.pack("<2q7d", 8, 7, 0.1, 1.2, 2.0, 0.6, 0.01, 2.0, 1.0)  # no reused count
+    back = Est.from_bytes(msgpack.packb(dict(raw, table_terms=old_terms, results=old_result))).vars
+    assert back.table == {3: (-0.25, 0.0625, 0.1, 0.2, 1.5, 1.0)}
+    assert back.results == (_result(8, reused=1.0),)  # unknown: no momentum after it
+    assert Est.from_bytes(Est(v).to_bytes()).vars.results[0].reused == 0.0
+    with pytest.raises(ValueError, match="6 numbers"):
+        Est(EstimatorVars(3, 1, 42, -0.25, {3: (-0.25, 0.0625, 0.1, 0.2, 1.5)})).to_bytes()  # type: ignore[dict-item]
