@@ -389,10 +389,12 @@ class FiedlerEstimator:
             for old in [p for p in self._snap_w if p < period_index - 2]:
                 del self._snap_w[old]
                 self._drifts.pop(old, None)
+        table = self._table
         for v, _ in peers:
             if v.table_period == self._table_period and v.table_gen == self._snap_gen:
-                for rid, terms in v.table.items():
-                    self._table.setdefault(rid, terms)
+                # The terms first heard of are kept (set differences: most entries are known already).
+                for rid in v.table.keys() - table.keys():
+                    table[rid] = v.table[rid]
         # eps comes from the last result's largest degree. A degree that has grown past 1 / eps since
         # (weak links at the snapshot, strong ones now) made the step unstable: x grew some 49x a round
         # and reached 1e150 (measured: the free controller's office exploration, whose robots spread
@@ -424,15 +426,14 @@ class FiedlerEstimator:
             return
         # In robot id order: the same sums to the last bit on every robot (a table's merge order
         # differs from robot to robot), so every robot steps with the same eps and beta.
-        terms = np.array([self._table[rid] for rid in sorted(self._table)])
-        k = terms.shape[0]
-        sum_x, sum_x2, sum_xlx, sum_lx2 = (float(s) for s in terms[:, :4].sum(axis=0))
+        # Python sums, not numpy's (the same to the bit): a few dozen numbers, ~20 -> 5 us (7 robots).
+        xs, x2s, xlxs, lx2s, degrees, reuses = zip(*(self._table[rid] for rid in sorted(self._table)), strict=True)
+        k = len(xs)
+        sum_x, sum_x2, sum_xlx, sum_lx2 = sum(xs), sum(x2s), sum(xlxs), sum(lx2s)
         mean = sum_x / k
         norm2 = sum_x2 - k * mean * mean
-        top_degree = float(terms[:, 4].max())
-        min_degree = float(terms[:, 4].min())
-        reused = float(terms[:, 5].sum())
-        max_dev = float(np.max(np.abs(terms[:, 0] - mean)))
+        top_degree, min_degree, reused = max(degrees), min(degrees), sum(reuses)
+        max_dev = max(abs(x - mean) for x in xs)
         if n >= 2 and norm2 <= COLLAPSED_NORM2 * k:
             # The iterate has no non-constant part left: P = I - eps L can annihilate v2 (a pair has
             # eps lambda2 = 1), and after a partition heals each side's x may be 0. Its Rayleigh
