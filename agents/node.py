@@ -69,6 +69,7 @@ class AgentNode:
         self.robot_id = robot_id
         self.alive: set[int] = set(range(cfg.robots.count))
         self.estimator = FiedlerEstimator(robot_id, cfg.robots.count, rng, epoch=_epoch(self.alive))
+        self._weights_of: tuple[object, FiedlerEstimator, dict[int, float]] | None = None
         self.radio: RadioFilter[object] = RadioFilter(robot_id, rng)
         self.position: Vector | None = None
         self.yaw = 0.0
@@ -442,11 +443,17 @@ class AgentNode:
         return Est(self.estimator.vars())
 
     def _weights(self) -> dict[int, float]:
+        """This tick's A_ij by neighbour, handed to the estimator (built once per row: every round asks)."""
+        row = self.row
+        cached = self._weights_of
+        if cached is not None and cached[0] is row and cached[1] is self.estimator:
+            return dict(cached[2])
         weights = {}
-        if self.row is not None:
-            weights = {j: float(w) for j, w in zip(self.row_ids, self.row.weight, strict=True)}
+        if row is not None:
+            weights = {j: float(w) for j, w in zip(self.row_ids, row.weight, strict=True)}
         self.estimator.set_row(weights)
-        return weights
+        self._weights_of = (row, self.estimator, weights)
+        return dict(weights)
 
     def est_round(self) -> None:
         """One estimator round from the neighbours' variables received for it.
