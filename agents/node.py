@@ -491,17 +491,18 @@ class AgentNode:
 
     @property
     def est_rounds(self) -> int:
-        """Estimator rounds per control tick (default: one flooding period, n rounds; two in lockstep).
+        """Estimator rounds per control tick (default: one flooding period, n rounds; three in lockstep).
 
         Lockstep has no deadline, so the estimate gets more periods to converge in: with one, the
         demo's distributed and centralized runs went a median 4.6 m apart over 250 ticks (u_c up
         to 2x off while lambda2 moves). With the loss-tolerant step cap (eps lambda2 <= 0.25),
-        in process, 250 ticks: two periods 0.48 m apart at most, three 0.19 m, four 0.12 m; with
-        momentum (``EstimatorParams.momentum_kappa``) two periods 0.22 m (realm) and 0.08 m
-        (paper), three 0.15 / 0.02 m. Two it is: a third cost the 4-robot lockstep demo 17 % of
-        its wall time per tick (52 against 43 ms, 13 exchanges a tick against 9).
+        in process, 250 ticks: two periods 0.48 m apart at most, three 0.19 m, four 0.12 m. Two
+        periods with momentum (``EstimatorParams.momentum_kappa``) kept the demo within 0.22 m and
+        made a lockstep tick 17 % cheaper, but explored the office more slowly: t90 560 / 533 /
+        568 / 391 / 434 s over seeds 1-5 against 394 / 341 / 387 / 340 / 373 s with three (without
+        momentum, seed 1: 464 s). A better-converged estimate gives a better u_c.
         """
-        periods = 2 if self.cfg.run.lockstep else 1
+        periods = 3 if self.cfg.run.lockstep else 1
         return self.cfg.agent.est_rounds or periods * max(len(self.alive), 2)
 
     def command(self) -> tuple[CmdVel, Telemetry]:

@@ -251,7 +251,7 @@ class AgentConfig:
     goal_tolerance_m: float = 0.3
     est_rounds: int = 0
     """Estimator rounds per control tick in the ``sync`` exchange; 0 = one flooding period per tick
-    (team size rounds) in real time, two in lockstep (no deadline there)."""
+    (team size rounds) in real time, three in lockstep (no deadline there)."""
     exchange: str = "auto"
     """How neighbours' data meets each tick: ``sync`` (wait for every linked neighbour's state of
     this tick, then ``est_rounds`` estimator exchanges: exact, one tick is several round trips),

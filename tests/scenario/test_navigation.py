@@ -64,8 +64,8 @@ def test_robot_processes_follow_the_centralized_reference(runs):
     ]
     # Both within 0.5 m for the first 200 ticks (the bound). realm's discrete choices
     # (slide side, step cut, turned step) flip on small differences, so it holds only because
-    # lockstep runs two estimator periods per tick (with momentum) and the slide past a teammate is
-    # continuous (median 4.6 m apart over 250 ticks without them; 0.22 m at most with them, in process).
+    # lockstep runs two estimator periods per tick and the slide past a teammate is continuous
+    # (median 4.6 m apart over 250 ticks without them; 0.24 m at most with them, in process).
     assert max(deviation) < 0.5, [round(d, 2) for d in deviation]
     assert all(entry.obs.truth.connected for entry in central)
     reached_central = sum(node.goals_reached for node in team.nodes)
