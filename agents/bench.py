@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from agents.harness import InProcessTeam
+from agents.node import AgentNode
 from realm_swarm.config import load_config
 from realm_swarm.messages import Links, Odom, Scan
 from realm_swarm.robot_messages import Est, State
@@ -68,6 +69,17 @@ class _Stopwatch:
         return out
 
 
+def _deliver(nodes: list[AgentNode], timed: AgentNode, clock: _Stopwatch, wire: dict[int, bytes],
+             receive: Callable[[AgentNode, bytes], None], then: Callable[[AgentNode], None]) -> None:
+    """Every node takes what its radio admits of ``wire`` (sender -> payload), then ``then``; ``timed`` is timed."""
+    for n in nodes:
+        with clock.only(n is timed):
+            for j, payload in wire.items():
+                if j != n.robot_id and n.admits(j):
+                    receive(n, payload)
+            then(n)
+
+
 def control_step_ms(ticks: int = 150, noise_m: float = 0.01) -> StepTimes:
     """Wall and CPU times [ms] of robot 0's step in a team of 7 in one room (6 neighbours); state and scan sizes.
 
@@ -112,23 +124,13 @@ def control_step_ms(ticks: int = 150, noise_m: float = 0.01) -> StepTimes:
             n.on_scan(Scan.from_bytes(scans[n.robot_id]))
             if (s := n.state_msg()) is not None:
                 wire[n.robot_id] = s.to_bytes()
-        for n in team.nodes:
-            with clock.only(n is node):
-                for j, payload in wire.items():
-                    if j != n.robot_id and n.admits(j):
-                        n.on_state(State.from_bytes(payload))
-                n.prepare_edges()
+        _deliver(team.nodes, node, clock, wire, lambda n, p: n.on_state(State.from_bytes(p)), AgentNode.prepare_edges)
         rounds = node.est_rounds
         for r in range(rounds):
             with clock:
                 outs = {0: node.est_msg(obs.tick * rounds + r).to_bytes()}
             outs.update({n.robot_id: n.est_msg(obs.tick * rounds + r).to_bytes() for n in others})
-            for n in team.nodes:
-                with clock.only(n is node):
-                    for j, payload in outs.items():
-                        if j != n.robot_id and n.admits(j):
-                            n.on_est(Est.from_bytes(payload))
-                    n.est_round()
+            _deliver(team.nodes, node, clock, outs, lambda n, p: n.on_est(Est.from_bytes(p)), AgentNode.est_round)
         with clock:
             cmd, tel = node.command()
             cmd.to_bytes()
