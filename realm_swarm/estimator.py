@@ -263,10 +263,10 @@ class FiedlerEstimator:
     _snap_w: dict[int, dict[int, float]] = field(default_factory=dict)
     """Own symmetrised weights at each recent period's snapshot."""
     _drifts: dict[int, float] = field(default_factory=dict)
+    """Team drift known since each recent period's snapshot (own and flooded), by period."""
     _own_drift: tuple[dict[int, float], dict[int, dict[int, float]], dict[int, float]] = (
         field(default_factory=lambda: ({}, {}, {})))
     """(weights, the snapshot weights by period (the same dicts), own drift by period) of the last sums."""
-    """Team drift known since each recent period's snapshot (own and flooded), by period."""
 
     def __post_init__(self) -> None:
         self.restart(self.team_size, self.epoch)

@@ -98,7 +98,7 @@ def test_neighbours_of_another_epoch_are_ignored_and_restart_recovers():
     rest = [e for e in ests if e.robot_id != 3]
     for e in rest:
         e.restart(3, epoch=1)
-    stale = EstimatorVars(3, 0, rest[0].round, 123.0, {3: (1.0, 1.0, 1.0, 1.0, 1.0)})
+    stale = EstimatorVars(3, 0, rest[0].round, 123.0, {3: (1.0, 1.0, 1.0, 1.0, 1.0, 0.0)})
     for _ in range(150):
         msgs = {e.robot_id: e.vars() for e in rest}
         for e in rest:

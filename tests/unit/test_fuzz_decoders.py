@@ -33,7 +33,7 @@ def _state() -> State:
     region = VisibleRegion.from_scan(np.full(90, 4.0), angles, 10.0, 150.0).to_bytes()
     team = TeamTable()
     team.put(Record(2, 7, 1.0, 2.0, 3.0, 1))
-    est = EstimatorVars(2, 5, 8, 0.3, {2: (0.3, 0.09, 0.1, 0.2, 1.5)}, {1: 0.5})
+    est = EstimatorVars(2, 5, 8, 0.3, {2: (0.3, 0.09, 0.1, 0.2, 1.5, 0.0)}, {1: 0.5})
     trail = np.array([[0.0, 0.0], [1.0, -2.0]], dtype="<f4").tobytes()
     return State(2, 7, 0.7, 1.0, -2.0, 0.1, region, 0.9, "leader", 3.5, 0.8, True, est, 0, 0.0, -1, 3, trail,
                  team.to_bytes(), -1)
