@@ -407,7 +407,8 @@ class AgentNode:
         exact = self.cfg.run.lockstep and not self.pipelined
         peers = {j: p for j, p in self.fresh_peers().items()
                  if self.tick - p.state.tick <= (0 if exact and not self.link_up(j) else 1)}
-        ids = sorted(j for j, p in peers.items() if np.hypot(*(self.position - [p.state.x_m, p.state.y_m])) > 0)
+        x, y = self.position.tolist()
+        ids = sorted(j for j, p in peers.items() if p.state.x_m != x or p.state.y_m != y)  # none on top of us
         nbs = [
             Neighbour(
                 np.array([peers[j].state.x_m, peers[j].state.y_m]), rot2(peers[j].state.yaw_rad), peers[j].region,

@@ -11,6 +11,7 @@ frame would drag the occluders along with i and point the wrong way at corners.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -120,7 +121,8 @@ def edge_row(
     neighbour in gamma_i. ``region_origin`` anchors i's own region (default: i's
     position). Raises ``ValueError`` for coincident robots or non-finite input.
     ``compiled``: with planar regions and the ``los`` distance the per-neighbour distances
-    take one compiled pass (``edges_jit``, the same to the bit); False asks each region.
+    take one compiled pass (``edges_jit``, the same to the bit), and with the realm fusion so do the
+    weights (``edges_jit.row_weights_2d``); False asks each region and computes the weights with numpy.
     """
     q_i = finite_array("position", position, ndim=1, last_dim=region.dim)
     dim = q_i.shape[0]
@@ -132,32 +134,43 @@ def edge_row(
         raise ValueError(f"neighbour.position: expected {m} positions of shape ({dim},)") from None
     if not np.isfinite(q_j).all():
         raise ValueError("neighbour.position: contains NaN or inf")
-    diff = q_i - q_j
-    dist = np.linalg.norm(diff, axis=1)
-    if np.any(dist == 0.0):
-        raise ValueError("neighbours: a neighbour's position coincides with this robot's")
-    unit = diff / dist[:, None] if m else diff
-
     for nb in neighbours:
         if not np.isfinite(nb.gamma) or nb.gamma < 0.0:
             raise ValueError(f"neighbours: gamma {nb.gamma} must be finite and >= 0")
     gammas = np.array([nb.gamma for nb in neighbours], dtype=np.float64)
-    alpha, dalpha = alpha_comm(dist, params.comm_min_m, params.comm_max_m, params.k_alpha)
-    gstar, dgstar = gamma_star(dist, params.coll_min_m, params.coll_max_m, params.k_gamma)
-    factors = list(gstar)
-    slopes = [dgstar[k] * unit[k] for k in range(m)]
+    p_obs, d_obs = None, -1.0
     if obstacle is not None:
         p_obs = finite_array("obstacle", obstacle, ndim=1, last_dim=dim)
         d_obs = math.hypot(*(q_i - p_obs))
         if d_obs == 0.0:
             raise ValueError("obstacle: coincides with the robot's position")
+    fast = (compiled and dim == 2 and params.distance == "los" and region_origin is None
+            and all(nb.region_origin is None and nb.region.dim == 2 for nb in neighbours))
+    if fast and params.fusion == "realm":
+        if edges_jit.any_coincident(q_i, q_j):
+            raise ValueError("neighbours: a neighbour's position coincides with this robot's")
+        rot_j = np.array([nb.rotation for nb in neighbours], dtype=np.float64).reshape(m, 2, 2)
+        los_ij, los_ji, grad_ji = edges_jit.distances_2d(q_i, rotation, region, q_j, rot_j,
+                                                         [nb.region for nb in neighbours])
+        weight, gradient, alpha, beta, gamma, fused, gamma_i = edges_jit.row_weights_2d(
+            q_i, q_j, gammas, p_obs, d_obs, los_ij, los_ji, grad_ji, _kernel_params(params))
+        return EdgeRow(weight, gradient, alpha, beta, gamma, los_ij, los_ji, fused, gamma_i)
+
+    diff = q_i - q_j
+    dist = np.linalg.norm(diff, axis=1)
+    if np.any(dist == 0.0):
+        raise ValueError("neighbours: a neighbour's position coincides with this robot's")
+    unit = diff / dist[:, None] if m else diff
+    alpha, dalpha = alpha_comm(dist, params.comm_min_m, params.comm_max_m, params.k_alpha)
+    gstar, dgstar = gamma_star(dist, params.coll_min_m, params.coll_max_m, params.k_gamma)
+    factors = list(gstar)
+    slopes = [dgstar[k] * unit[k] for k in range(m)]
+    if p_obs is not None:
         g_obs, dg_obs = gamma_star(d_obs, params.coll_min_m, params.coll_max_m, params.k_gamma)
         factors.append(float(g_obs))
         slopes.append(float(dg_obs) * (q_i - p_obs) / d_obs)
     gamma_i, dgamma_i = _product_and_gradient(np.asarray(factors, dtype=np.float64), slopes, dim)
 
-    fast = (compiled and dim == 2 and params.distance == "los" and region_origin is None
-            and all(nb.region_origin is None and nb.region.dim == 2 for nb in neighbours))
     if fast:
         rot_j = np.array([nb.rotation for nb in neighbours], dtype=np.float64).reshape(m, 2, 2)
         los_ij, los_ji, grad_ji = edges_jit.distances_2d(q_i, rotation, region, q_j, rot_j,
@@ -179,6 +192,15 @@ def edge_row(
         (beta * gamma)[:, None] * dalpha_dq + (alpha * beta)[:, None] * dgamma + (alpha * gamma)[:, None] * dbeta_dq
     )
     return EdgeRow(weight, gradient, alpha, beta, gamma, los_ij, los_ji, fused, gamma_i)
+
+
+@functools.lru_cache(maxsize=16)
+def _kernel_params(params: EdgeParams) -> FloatArray:
+    """The edge parameters as ``edges_jit.row_weights_2d`` takes them (built once per parameter set; read-only)."""
+    out = np.array([params.comm_min_m, params.comm_max_m, params.k_alpha, params.coll_min_m, params.coll_max_m,
+                    params.k_gamma, params.los_min, params.los_max, params.k_s, params.fusion_c], dtype=np.float64)
+    out.setflags(write=False)
+    return out
 
 
 def _distances(q_i: Vector, own_origin: Vector, rotation: Rotation, region: VisibleRegion, q_j: FloatArray,

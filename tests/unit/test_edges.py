@@ -185,6 +185,47 @@ def test_compiled_distances_give_the_numpy_row_to_the_bit(seed, fusion):
         assert np.any(fast.weight > 0)  # a row with edges, not an all-zero one
 
 
+def _libm_trig() -> bool:
+    """Whether numpy's cos and sin are the C library's here (no AVX-512 kernels): then compiled = numpy to the bit."""
+    import math
+
+    s = np.random.default_rng(0).uniform(-4.0, 4.0, 4096)
+    return bool(np.array_equal(np.cos(s), [math.cos(v) for v in s])
+                and np.array_equal(np.sin(s), [math.sin(v) for v in s]))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_compiled_weights_match_numpy_inside_every_ramp(seed):
+    # Neighbours inside the collision ramp (0.5-1.2 m), the comm ramp and the LoS ramp, and an
+    # obstacle point inside the collision ramp: every slope of the compiled weights is non-zero
+    # somewhere and each field is the numpy path's (to the bit where numpy's trig is libm's).
+    rng = np.random.default_rng(seed)
+    robots = _team(seed, n=4)
+    params = EdgeParams(comm_min_m=1.0, comm_max_m=3.0, coll_min_m=0.5, coll_max_m=1.2, los_min=0.2, los_max=6.0,
+                        k_alpha=1.3, k_gamma=0.9, k_s=1.1, fusion_c=2.0)
+    me = robots[0]
+    m = int(rng.integers(1, 12))
+    dists = rng.uniform(0.55, 3.2, m)
+    angles = rng.uniform(-np.pi, np.pi, m)
+    nbs = [Neighbour(me.position + d * np.array([np.cos(a), np.sin(a)]), rot2(rng.uniform(-np.pi, np.pi)),
+                     robots[1 + k % 3].region, float(rng.uniform(0.0, 1.0)))
+           for k, (d, a) in enumerate(zip(dists, angles, strict=True))]
+    obstacle = me.position + 0.8 * np.array([np.cos(seed), np.sin(seed)])
+    fast = edge_row(me.position, me.rotation, me.region, nbs, params, obstacle)
+    slow = edge_row(me.position, me.rotation, me.region, nbs, params, obstacle, compiled=False)
+    exact = _libm_trig()
+    for name in ("weight", "gradient", "alpha", "beta", "gamma", "los_ij", "los_ji", "fused"):
+        a, b = getattr(fast, name), getattr(slow, name)
+        if exact:
+            assert np.array_equal(a, b), name
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15, err_msg=name)
+    assert fast.gamma_i == pytest.approx(slow.gamma_i, rel=1e-14)
+    assert 0.0 < fast.gamma_i < 0.9  # the obstacle and some neighbours are inside the collision ramp
+    with pytest.raises(ValueError, match="coincides"):
+        edge_row(me.position, me.rotation, me.region, [*nbs, Neighbour(me.position.copy(), rot2(0.0),
+                                                                       robots[1].region, 1.0)], params)
+
+
 def test_rows_the_compiled_pass_does_not_cover_still_use_the_regions():
     # d_star and regions anchored away from the robot go through each region's own method.
     robots = _team(3, n=4)
