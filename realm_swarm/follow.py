@@ -105,6 +105,16 @@ def _min_segment_distance(points: FloatArray, ax: float, ay: float, bx: float, b
     return float(np.sqrt(best))
 
 
+@njit(cache=True, nogil=True)
+def _min_point_distance(points: FloatArray, x: float, y: float) -> float:  # pragma: no cover - compiled
+    """Distance from (x, y) to the nearest of ``points`` (M >= 1, 2): numpy's row norms' minimum, to the bit."""
+    best = np.inf
+    for k in range(points.shape[0]):
+        dx, dy = points[k, 0] - x, points[k, 1] - y
+        best = min(best, dx * dx + dy * dy)
+    return float(np.sqrt(best))  # sqrt is monotone and correctly rounded: the root of the least square
+
+
 def segment_clearance(obstacles: FloatArray, a: FloatArray, b: FloatArray) -> float:
     """Distance [m] from the nearest obstacle point (M, 2) to the segment a-b (inf without points)."""
     return float(_min_segment_distance(np.ascontiguousarray(obstacles, dtype=np.float64),
@@ -114,6 +124,7 @@ def segment_clearance(obstacles: FloatArray, a: FloatArray, b: FloatArray) -> fl
 def warm_up() -> None:
     """Compile the segment clearance now (numba), not on a robot's first tick."""
     segment_clearance(np.array([[1.0, 1.0]]), np.zeros(2), np.ones(2))
+    _min_point_distance(np.array([[1.0, 1.0]]), 0.0, 0.0)
     any_in_triangle(np.array([[1.0, 1.0]]), np.zeros(2), np.ones(2), np.array([0.0, 2.0]))
 
 
@@ -228,15 +239,17 @@ def guard_step(
     neighbour (for the disc gap); ``obstacles`` (M, 2): own scan returns [m; world].
     Returns (scale, reason the full step was refused or "").
     """
+    points = np.ascontiguousarray(obstacles, dtype=np.float64)
+    d_now = _min_point_distance(points, float(position[0]), float(position[1])) if points.shape[0] else math.inf
+
     def why_not(scale: float) -> str:
         p_next = position + scale * step
         for q in others:
             gap_next = math.hypot(*(p_next - q))
             if gap_next < 2 * radius_m + params.robot_gap_m and gap_next < math.hypot(*(position - q)):
                 return "robot gap"
-        if obstacles.shape[0]:
-            d_next = float(np.linalg.norm(obstacles - p_next, axis=1).min())
-            d_now = float(np.linalg.norm(obstacles - position, axis=1).min())
+        if points.shape[0]:
+            d_next = _min_point_distance(points, float(p_next[0]), float(p_next[1]))
             if d_next < radius_m + params.wall_gap_m and d_next < d_now:
                 return "wall gap"
         for q, margin in kept:
