@@ -289,15 +289,12 @@ class OccupancyMap:
         if robot == self.owner or version <= self.version(robot, cr, cc):
             return False
         block = np.frombuffer(data, dtype="<i2").reshape(CHUNK, CHUNK)
-        if np.abs(block.astype(np.int32)).max(initial=0) > LAYER_CLAMP:
+        if not _block_in_clamp(block):
             raise ValueError(f"map chunk ({cr}, {cc}): log-odds outside +-{LAYER_CLAMP}")
         if robot not in self.layers:
             self.layers[robot] = np.zeros((self.spec.rows, self.spec.cols), dtype=np.int16)
             self.versions[robot] = np.zeros(self.spec.chunk_shape, dtype=np.int64)
-        sl = (slice(cr * CHUNK, (cr + 1) * CHUNK), slice(cc * CHUNK, (cc + 1) * CHUNK))
-        old = self.layers[robot][sl].astype(np.int32)
-        self.layers[robot][sl] = block
-        self.fused[sl] += block.astype(np.int32) - old
+        _swap_block(self.layers[robot], self.fused, block, cr * CHUNK, cc * CHUNK)
         self.versions[robot][cr, cc] = version
         self.pending.add((robot, cr, cc))
         return True
@@ -332,6 +329,26 @@ class OccupancyMap:
         return out
 
 
+@njit(cache=True, nogil=True)
+def _block_in_clamp(block: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """Every log-odds of a received chunk within +-``LAYER_CLAMP``."""
+    for r in range(block.shape[0]):
+        for c in range(block.shape[1]):
+            if abs(np.int32(block[r, c])) > LAYER_CLAMP:
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _swap_block(layer: np.ndarray, fused: np.ndarray, block: np.ndarray, r0: int, c0: int) -> None:  # pragma: no cover
+    """Put ``block`` in ``layer`` at (r0, c0) and move ``fused`` by the change (integers: exact)."""
+    for r in range(block.shape[0]):
+        for c in range(block.shape[1]):
+            new = np.int32(block[r, c])
+            fused[r0 + r, c0 + c] += new - np.int32(layer[r0 + r, c0 + c])
+            layer[r0 + r, c0 + c] = block[r, c]
+
+
 def warm_up() -> None:
     """Compile the ray walk now (numba), not on the first scan.
 
@@ -340,3 +357,5 @@ def warm_up() -> None:
     """
     spec = GridSpec(0.0, 0.0, 1.0, CHUNK, CHUNK)
     ray_cells(spec, np.array([1.5, 1.5]), np.array([[4.5, 2.5]]), np.array([True]))
+    grid = OccupancyMap(spec, owner=0)
+    grid.merge_chunk(1, 0, 0, 1, np.zeros((CHUNK, CHUNK), dtype="<i2").tobytes())
