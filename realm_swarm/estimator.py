@@ -400,7 +400,7 @@ class FiedlerEstimator:
         # and reached 1e150 (measured: the free controller's office exploration, whose robots spread
         # until lambda2 ~ 1e-34 and the top degree 0.07, so eps = 7.3). With step x degree <= 1 the
         # new x_i is a convex combination of x_i and its neighbours' x_j: never larger than the largest.
-        degree_now = sum(w.values())
+        degree_now = float(sum(w.values()))  # a float on the wire even with no weights (sum of none is int 0)
         self._degree_now = degree_now
         self._least_degree_now = min([degree_now, *(v.degree for v, _ in peers if v.degree >= 0.0)])
         self._w_now = w
