@@ -16,7 +16,7 @@ CASES: tuple[tuple[int, str], ...] = ((4, "auto"), (8, "auto"), (16, "auto"), (1
 
 
 def run(
-    print_fn: Callable[[str], None] = print, cases: tuple[tuple[int, str], ...] = CASES, sim_s: float = 20.0
+    print_fn: Callable[[str], None] = print, cases: tuple[tuple[int, str], ...] = CASES, sim_s: float = 30.0
 ) -> list[dict[str, object]]:
     """Launch each (team size, exchange) in real time; print missed ticks, estimator error, CPU and traffic."""
     print_fn(
