@@ -134,6 +134,17 @@ def edge_row(
         raise ValueError(f"neighbour.position: expected {m} positions of shape ({dim},)") from None
     if not np.isfinite(q_j).all():
         raise ValueError("neighbour.position: contains NaN or inf")
+    fast = (compiled and dim == 2 and params.distance == "los" and region_origin is None
+            and all(nb.region_origin is None and nb.region.dim == 2 for nb in neighbours))
+    compiled_weights = fast and params.fusion == "realm"
+    if compiled_weights:
+        coincident = edges_jit.any_coincident(q_i, q_j)
+    else:
+        diff = q_i - q_j
+        dist = np.linalg.norm(diff, axis=1)
+        coincident = bool(np.any(dist == 0.0))
+    if coincident:
+        raise ValueError("neighbours: a neighbour's position coincides with this robot's")
     for nb in neighbours:
         if not np.isfinite(nb.gamma) or nb.gamma < 0.0:
             raise ValueError(f"neighbours: gamma {nb.gamma} must be finite and >= 0")
@@ -144,11 +155,7 @@ def edge_row(
         d_obs = math.hypot(*(q_i - p_obs))
         if d_obs == 0.0:
             raise ValueError("obstacle: coincides with the robot's position")
-    fast = (compiled and dim == 2 and params.distance == "los" and region_origin is None
-            and all(nb.region_origin is None and nb.region.dim == 2 for nb in neighbours))
-    if fast and params.fusion == "realm":
-        if edges_jit.any_coincident(q_i, q_j):
-            raise ValueError("neighbours: a neighbour's position coincides with this robot's")
+    if compiled_weights:
         rot_j = np.array([nb.rotation for nb in neighbours], dtype=np.float64).reshape(m, 2, 2)
         los_ij, los_ji, grad_ji = edges_jit.distances_2d(q_i, rotation, region, q_j, rot_j,
                                                          [nb.region for nb in neighbours])
@@ -156,10 +163,6 @@ def edge_row(
             q_i, q_j, gammas, p_obs, d_obs, los_ij, los_ji, grad_ji, _kernel_params(params))
         return EdgeRow(weight, gradient, alpha, beta, gamma, los_ij, los_ji, fused, gamma_i)
 
-    diff = q_i - q_j
-    dist = np.linalg.norm(diff, axis=1)
-    if np.any(dist == 0.0):
-        raise ValueError("neighbours: a neighbour's position coincides with this robot's")
     unit = diff / dist[:, None] if m else diff
     alpha, dalpha = alpha_comm(dist, params.comm_min_m, params.comm_max_m, params.k_alpha)
     gstar, dgstar = gamma_star(dist, params.coll_min_m, params.coll_max_m, params.k_gamma)

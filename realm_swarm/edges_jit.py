@@ -111,7 +111,7 @@ def _row_weights_2d(q_i: FloatArray, q_j: FloatArray, gammas: FloatArray, obstac
                     los_ij: FloatArray, los_ji: FloatArray, grad_ji: FloatArray, p: FloatArray,
                     weight: FloatArray, gradient: FloatArray, alpha: FloatArray, beta: FloatArray, gamma: FloatArray,
                     fused: FloatArray) -> float:  # pragma: no cover - compiled
-    """Fill the row's arrays; returns gamma_i (-1: a neighbour coincides with the robot).
+    """Fill the row's arrays; returns gamma_i (-1: a neighbour coincides with the robot; -2: a + b + 2c <= 0).
 
     ``p``: comm min, max, k_alpha, collision min, max, k_gamma, LoS min, max, k_s, fusion c.
     ``d_obs`` < 0: no obstacle point.
@@ -167,9 +167,12 @@ def _row_weights_2d(q_i: FloatArray, q_j: FloatArray, gammas: FloatArray, obstac
     floor = -c + 1e-9
     for k in range(m):
         rest = gammas[k] / gstar[k] if gstar[k] > 0.0 else 0.0  # gamma_{j/i}
-        a = los_ij[k] if los_ij[k] >= floor else floor
-        b = los_ji[k] if los_ji[k] >= floor else floor
+        a, b = los_ij[k], los_ji[k]
+        a = a if a >= floor or a != a else floor  # np.maximum: NaN stays NaN
+        b = b if b >= floor or b != b else floor
         s = a + b + 2.0 * c
+        if s <= 0.0:  # only for a fusion c so large that c - 1e-9 rounds to c
+            return -2.0
         fused[k] = (2.0 * a * b + c * (a + b)) / s
         dfused = 2.0 * (a + c) ** 2 / s**2
         value, dbeta = _ramp(fused[k], p[6], p[7], p[8])
@@ -199,8 +202,10 @@ def row_weights_2d(q_i: FloatArray, q_j: FloatArray, gammas: FloatArray, obstacl
     gamma_i = _row_weights_2d(q_i, q_j, gammas, _NO_OBSTACLE if obstacle is None else obstacle,
                               -1.0 if obstacle is None else d_obs, los_ij, los_ji, grad_ji, params,
                               weight, gradient, alpha, beta, gamma, fused)
-    if gamma_i < 0.0:
+    if gamma_i == -1.0:
         raise ValueError("neighbours: a neighbour's position coincides with this robot's")
+    if gamma_i == -2.0:
+        raise ValueError(f"fusion: a + b + 2c must be > 0 (c = {params[9]})")
     return weight, gradient, alpha, beta, gamma, fused, gamma_i
 
 
@@ -214,5 +219,6 @@ def warm_up() -> None:
     q_j = np.array([[1.0, 0.5]])
     any_coincident(np.zeros(2), q_j)
     los_ij, los_ji, grad_ji = distances_2d(np.zeros(2), np.eye(2), region, q_j, np.eye(2)[None], [region])
-    row_weights_2d(np.zeros(2), q_j, np.ones(1), np.array([0.0, -0.8]), 0.8, los_ij, los_ji, grad_ji,
-                   np.array([10.0, 14.0, 1.0, 0.5, 1.2, 1.0, 0.2, 4.0, 1.0, 3.0]))
+    params = np.array([10.0, 14.0, 1.0, 0.5, 1.2, 1.0, 0.2, 4.0, 1.0, 3.0])
+    params.setflags(write=False)  # as ``edges._kernel_params`` hands them over (numba types read-only apart)
+    row_weights_2d(np.zeros(2), q_j, np.ones(1), np.array([0.0, -0.8]), 0.8, los_ij, los_ji, grad_ji, params)

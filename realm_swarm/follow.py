@@ -111,7 +111,10 @@ def _min_point_distance(points: FloatArray, x: float, y: float) -> float:  # pra
     best = np.inf
     for k in range(points.shape[0]):
         dx, dy = points[k, 0] - x, points[k, 1] - y
-        best = min(best, dx * dx + dy * dy)
+        d2 = dx * dx + dy * dy
+        if d2 != d2:
+            return np.nan  # numpy's min propagates NaN
+        best = min(best, d2)
     return float(np.sqrt(best))  # sqrt is monotone and correctly rounded: the root of the least square
 
 

@@ -180,8 +180,8 @@ def test_compiled_distances_give_the_numpy_row_to_the_bit(seed, fusion):
         fast = edge_row(r.position, r.rotation, r.region, nbs, params, r.obstacle)
         slow = edge_row(r.position, r.rotation, r.region, nbs, params, r.obstacle, compiled=False)
         for name in ("weight", "gradient", "alpha", "beta", "gamma", "los_ij", "los_ji", "fused"):
-            assert np.array_equal(getattr(fast, name), getattr(slow, name)), (i, name)
-        assert fast.gamma_i == slow.gamma_i
+            _same(getattr(fast, name), getattr(slow, name), (i, name))
+        _same(fast.gamma_i, slow.gamma_i, (i, "gamma_i"))
         assert np.any(fast.weight > 0)  # a row with edges, not an all-zero one
 
 
@@ -194,36 +194,62 @@ def _libm_trig() -> bool:
                 and np.array_equal(np.sin(s), [math.sin(v) for v in s]))
 
 
+_EXACT = _libm_trig()
+
+
+def _same(a, b, what):
+    """Equal to the bit where numpy's trig is the C library's (the compiled kernels' own), else within 1e-12."""
+    if _EXACT:
+        assert np.array_equal(a, b), what
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15, err_msg=str(what))
+
+
 @pytest.mark.parametrize("seed", range(8))
 def test_compiled_weights_match_numpy_inside_every_ramp(seed):
-    # Neighbours inside the collision ramp (0.5-1.2 m), the comm ramp and the LoS ramp, and an
-    # obstacle point inside the collision ramp: every slope of the compiled weights is non-zero
-    # somewhere and each field is the numpy path's (to the bit where numpy's trig is libm's).
+    # Neighbours inside the collision ramp (0.5-1.2 m), below it (gamma* = 0), inside the comm ramp
+    # and the LoS ramp, and an obstacle point inside the collision ramp: every slope of the compiled
+    # weights is non-zero somewhere, and each field is the numpy path's.
     rng = np.random.default_rng(seed)
     robots = _team(seed, n=4)
     params = EdgeParams(comm_min_m=1.0, comm_max_m=3.0, coll_min_m=0.5, coll_max_m=1.2, los_min=0.2, los_max=6.0,
                         k_alpha=1.3, k_gamma=0.9, k_s=1.1, fusion_c=2.0)
     me = robots[0]
     m = int(rng.integers(1, 12))
-    dists = rng.uniform(0.55, 3.2, m)
-    angles = rng.uniform(-np.pi, np.pi, m)
+    dists = np.concatenate(([0.8, 0.45, 2.0], rng.uniform(0.4, 3.2, m)))  # collision ramp, below it, comm ramp
+    angles = rng.uniform(-np.pi, np.pi, dists.shape[0])
     nbs = [Neighbour(me.position + d * np.array([np.cos(a), np.sin(a)]), rot2(rng.uniform(-np.pi, np.pi)),
                      robots[1 + k % 3].region, float(rng.uniform(0.0, 1.0)))
            for k, (d, a) in enumerate(zip(dists, angles, strict=True))]
     obstacle = me.position + 0.8 * np.array([np.cos(seed), np.sin(seed)])
-    fast = edge_row(me.position, me.rotation, me.region, nbs, params, obstacle)
-    slow = edge_row(me.position, me.rotation, me.region, nbs, params, obstacle, compiled=False)
-    exact = _libm_trig()
-    for name in ("weight", "gradient", "alpha", "beta", "gamma", "los_ij", "los_ji", "fused"):
-        a, b = getattr(fast, name), getattr(slow, name)
-        if exact:
-            assert np.array_equal(a, b), name
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15, err_msg=name)
-    assert fast.gamma_i == pytest.approx(slow.gamma_i, rel=1e-14)
-    assert 0.0 < fast.gamma_i < 0.9  # the obstacle and some neighbours are inside the collision ramp
+    for obs, team in ((obstacle, nbs), (None, nbs), (obstacle, []), (None, [])):
+        fast = edge_row(me.position, me.rotation, me.region, team, params, obs)
+        slow = edge_row(me.position, me.rotation, me.region, team, params, obs, compiled=False)
+        for name in ("weight", "gradient", "alpha", "beta", "gamma", "los_ij", "los_ji", "fused"):
+            _same(getattr(fast, name), getattr(slow, name), name)
+        _same(fast.gamma_i, slow.gamma_i, "gamma_i")
+    full = edge_row(me.position, me.rotation, me.region, nbs, params, obstacle)
+    assert full.gamma_i == 0.0  # the neighbour at 0.45 m is below the collision ramp
+    ramp = edge_row(me.position, me.rotation, me.region, nbs[:1], params, obstacle)
+    assert 0.0 < ramp.gamma_i < 0.9 * 0.9  # the neighbour at 0.8 m and the obstacle are both inside the ramp
+    assert np.any(ramp.gradient != 0.0)
     with pytest.raises(ValueError, match="coincides"):
         edge_row(me.position, me.rotation, me.region, [*nbs, Neighbour(me.position.copy(), rot2(0.0),
                                                                        robots[1].region, 1.0)], params)
+
+
+def test_the_compiled_weights_refuse_a_fusion_constant_that_leaves_no_room():
+    # c so large that -c + 1e-9 rounds to -c: a + b + 2c can reach 0; numpy's fusion raises, so must the kernel.
+    robots = _team(1, n=3)
+    r = robots[0]
+    nbs = [Neighbour(o.position, o.rotation, o.region, 1.0) for o in robots[1:]]
+    huge = EdgeParams(comm_min_m=4.0, comm_max_m=9.0, los_min=0.2, los_max=40.0, fusion_c=1e12)
+    row = edge_row(r.position, r.rotation, r.region, nbs, huge)  # LoS distances above -c: fine
+    assert np.all(np.isfinite(row.weight))
+    with pytest.raises(ValueError, match="a \\+ b \\+ 2c"):
+        from realm_swarm import edges_jit
+        edges_jit.row_weights_2d(r.position, np.array([o.position for o in robots[1:]]), np.ones(2), None, -1.0,
+                                 np.full(2, -2e12), np.full(2, -2e12), np.zeros((2, 2)),
+                                 np.array([4.0, 9.0, 1.0, 0.5, 1.2, 1.0, 0.2, 40.0, 1.0, 1e12]))
 
 
 def test_rows_the_compiled_pass_does_not_cover_still_use_the_regions():

@@ -223,3 +223,15 @@ def test_unheard_body_is_the_nearest_robot_in_the_scan_that_no_heard_neighbour_e
     np.testing.assert_allclose(unheard_body(p, bodies, [np.array([1.2, 0.0])], R, 0.3), [0.0, 2.0], atol=1e-9)
     assert unheard_body(p, bodies, [np.array([1.0, 0.1]), np.array([0.0, 2.0])], R, 0.3) is None
     assert unheard_body(p, np.zeros((0, 2)), [], R, 0.3) is None
+
+
+def test_the_compiled_nearest_return_is_numpys_including_nan():
+    from realm_swarm.follow import _min_point_distance
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        pts = rng.normal(0.0, 3.0, (int(rng.integers(1, 60)), 2))
+        x, y = rng.normal(0.0, 3.0, 2)
+        assert _min_point_distance(pts, x, y) == float(np.linalg.norm(pts - [x, y], axis=1).min())
+    pts[0, 1] = np.nan
+    assert np.isnan(_min_point_distance(pts, 0.0, 0.0))  # as numpy's min: a NaN return is not skipped

@@ -145,11 +145,23 @@ def test_merge_rejects_bad_chunks_and_keeps_the_own_layer():
         m.merge_chunk(1, 0, 0, 1, good[:-2])
     with pytest.raises(ValueError, match="log-odds"):
         m.merge_chunk(1, 0, 0, 1, np.full((CHUNK, CHUNK), 30000, "<i2").tobytes())
+    edge = np.zeros((CHUNK, CHUNK), "<i2")
+    edge[3, 5] = -32768  # its absolute value does not fit int16: checked in int32
+    with pytest.raises(ValueError, match="log-odds"):
+        m.merge_chunk(1, 0, 0, 1, edge.tobytes())
+    edge[3, 5] = -LAYER_CLAMP - 1
+    with pytest.raises(ValueError, match="log-odds"):
+        m.merge_chunk(1, 0, 0, 1, edge.tobytes())
+    assert 1 not in m.layers  # nothing of the refused chunks was kept
     assert not m.merge_chunk(0, 0, 0, 99, np.full((CHUNK, CHUNK), 5, "<i2").tobytes())
     assert not m.layers[0].any()
     assert m.merge_chunk(1, 0, 0, 2, np.full((CHUNK, CHUNK), 5, "<i2").tobytes())
     assert not m.merge_chunk(1, 0, 0, 2, np.full((CHUNK, CHUNK), 9, "<i2").tobytes())  # not newer
     assert m.fused[0, 0] == 5
+    block = np.full((CHUNK, CHUNK), 5, "<i2")
+    block[0, 1] = -LAYER_CLAMP
+    assert m.merge_chunk(1, 0, 0, 3, block.tobytes())  # a newer version replaces the old in the sum
+    assert m.fused[0, 0] == 5 and m.fused[0, 1] == -LAYER_CLAMP and m.layers[1][0, 1] == -LAYER_CLAMP
 
 
 def test_map_delta_decoder_rejects_malformed_payloads():
