@@ -226,7 +226,12 @@ class AgentNode:
             return
         if state.est is not None and state.est.epoch == self.estimator.epoch:
             self.peer_est[(state.robot_id, state.est.round)] = state.est
+        fresh_key = state.robot_id not in self.peers
         self.peers[state.robot_id] = _Peer(state, state.visible_region(), state.tick)
+        if fresh_key:
+            # In id order, not order of arrival: sums over the neighbours (repulsion, the guard's
+            # lists) then come out the same to the bit in every run of a lockstep team of processes.
+            self.peers = dict(sorted(self.peers.items()))
         self.team.merge(state.team_records(), skip=self.robot_id)
 
     def map_news(self, sender: int, chunks: list[tuple[int, int, int, int]]) -> bool:

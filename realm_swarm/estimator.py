@@ -341,7 +341,12 @@ class FiedlerEstimator:
             if j == self.robot_id or v.robot_id != j or v.epoch != self.epoch or v.round > self.round:
                 continue
             held = self._heard.get(j)
-            if held is None or held.round <= v.round:
+            if held is None:
+                # In id order, not order of arrival: the round's sum over the neighbours is then the
+                # same to the bit in every run (robot processes hear each other in varying order).
+                self._heard[j] = v
+                self._heard = dict(sorted(self._heard.items()))
+            elif held.round <= v.round:
                 self._heard[j] = v
             for res in v.results:
                 # (_learn's own first test, inline: most flooded results are known already.)

@@ -41,11 +41,16 @@ def runs(tmp_path_factory, request):
     cfg = load_config(DEMO, overrides)
     team = InProcessTeam(cfg, load_world(cfg, DEMO.parent), centralized=True)
     central = [team.step() for _ in range(TICKS)]
-    return distributed, summary, central, team, request.param
+    same = InProcessTeam(cfg, load_world(cfg, DEMO.parent))  # the distributed estimator, in one process
+    harness = [same.sim.positions.copy()]  # metrics line t: the positions after t ticks
+    for _ in range(TICKS - 1):
+        same.step()
+        harness.append(same.sim.positions.copy())
+    return distributed, summary, central, team, request.param, harness
 
 
 def test_navigation_keeps_true_los_with_no_collisions_and_no_false_edges(runs):
-    distributed, summary, _, _, _ = runs
+    distributed, summary, _, _, _, _ = runs
     assert len(distributed) == TICKS
     assert all(line["true_connected"] for line in distributed)
     assert summary["connected_fraction"] == 1.0
@@ -57,7 +62,7 @@ def test_navigation_keeps_true_los_with_no_collisions_and_no_false_edges(runs):
 
 
 def test_robot_processes_follow_the_centralized_reference(runs):
-    distributed, summary, central, team, _ = runs
+    distributed, summary, central, team, _, _ = runs
     deviation = [
         max(np.hypot(*(np.array(line["positions"][str(i)]) - entry.obs.positions[i])) for i in range(4))
         for line, entry in zip(distributed[:200], central[:200], strict=True)
@@ -70,3 +75,13 @@ def test_robot_processes_follow_the_centralized_reference(runs):
     assert all(entry.obs.truth.connected for entry in central)
     reached_central = sum(node.goals_reached for node in team.nodes)
     assert summary["goals_reached"] == reached_central
+
+
+def test_robot_processes_repeat_the_in_process_team_to_the_bit(runs):
+    # The same distributed controller in one process (the harness delivers in id order) and as
+    # robot processes over Zenoh (arrival order varies): neighbours are kept and summed in id
+    # order, so a lockstep run of processes is the same run, to the last bit, every time.
+    distributed, _, _, _, _, harness = runs
+    for tick, (line, pos) in enumerate(zip(distributed[1:], harness[1:], strict=True), start=1):
+        got = [line["positions"][str(i)] for i in range(4)]
+        assert got == pos.tolist(), tick

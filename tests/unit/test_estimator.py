@@ -293,3 +293,29 @@ def test_momentum_stays_off_while_the_team_reuses_values():
         assert all(e._beta == 0.0 for e in ests)
     assert all(e.reused > 0 for e in ests)
     assert max(res.reused for e in ests for res in e._results.values()) > 0
+
+
+def test_the_order_neighbours_are_heard_in_changes_nothing_to_the_bit():
+    # Robot processes hear their neighbours in varying order; the estimate must not depend on it
+    # (measured before the fix: two lockstep process runs of the demo apart in lambda2's last bits
+    # from tick 1, in position from tick 14). Two identical teams, each robot fed its neighbours in
+    # id order in one and in a shuffled order (new ones too) in the other: the same x every round.
+    rng = np.random.default_rng(5)
+    adj = random_weighted(9, rng)
+    n = adj.shape[0]
+    a = [FiedlerEstimator(i, n, np.random.default_rng(100 + i)) for i in range(n)]
+    b = [FiedlerEstimator(i, n, np.random.default_rng(100 + i)) for i in range(n)]
+    order = np.random.default_rng(6)
+    for r in range(6 * n):
+        msgs_a = {e.robot_id: e.vars() for e in a}
+        msgs_b = {e.robot_id: e.vars() for e in b}
+        for ea, eb in zip(a, b, strict=True):
+            i = ea.robot_id
+            ids = [j for j in range(n) if j != i and adj[i, j] > 0]
+            if r < 3:  # neighbours first heard one by one over the first rounds, in no id order
+                ids = [j for j in ids if j % 3 == r or r == 2]
+            shuffled = list(order.permutation(ids))
+            ea.update({j: float(adj[i, j]) for j in ids}, {j: msgs_a[j] for j in ids})
+            eb.update({j: float(adj[i, j]) for j in shuffled}, {j: msgs_b[j] for j in shuffled})
+        assert [e.x for e in a] == [e.x for e in b], r
+    assert a[0].lambda2 > 0.0 and [e.lambda2 for e in a] == [e.lambda2 for e in b]  # results came, the same
