@@ -118,6 +118,11 @@ def _min_point_distance(points: FloatArray, x: float, y: float) -> float:  # pra
     return float(np.sqrt(best))  # sqrt is monotone and correctly rounded: the root of the least square
 
 
+def nearest_distance(points: FloatArray, p: FloatArray) -> float:
+    """Distance [m] from ``p`` (2,) to the nearest of ``points`` (M >= 1, 2) (NaN if a point is NaN, as numpy)."""
+    return float(_min_point_distance(np.ascontiguousarray(points, dtype=np.float64), float(p[0]), float(p[1])))
+
+
 def segment_clearance(obstacles: FloatArray, a: FloatArray, b: FloatArray) -> float:
     """Distance [m] from the nearest obstacle point (M, 2) to the segment a-b (inf without points)."""
     return float(_min_segment_distance(np.ascontiguousarray(obstacles, dtype=np.float64),
@@ -167,7 +172,7 @@ def move_clearance(obstacles: FloatArray, p: FloatArray, wanted_m: float, hair_m
     """
     if obstacles.shape[0] == 0:
         return wanted_m
-    here = float(np.sqrt(np.min(np.sum((obstacles - p) ** 2, axis=1))))
+    here = nearest_distance(obstacles, p)
     return min(wanted_m, here - hair_m)
 
 
@@ -242,8 +247,7 @@ def guard_step(
     neighbour (for the disc gap); ``obstacles`` (M, 2): own scan returns [m; world].
     Returns (scale, reason the full step was refused or "").
     """
-    points = np.ascontiguousarray(obstacles, dtype=np.float64)
-    d_now = _min_point_distance(points, float(position[0]), float(position[1])) if points.shape[0] else math.inf
+    d_now = nearest_distance(obstacles, position) if obstacles.shape[0] else math.inf
 
     def why_not(scale: float) -> str:
         p_next = position + scale * step
@@ -251,8 +255,8 @@ def guard_step(
             gap_next = math.hypot(*(p_next - q))
             if gap_next < 2 * radius_m + params.robot_gap_m and gap_next < math.hypot(*(position - q)):
                 return "robot gap"
-        if points.shape[0]:
-            d_next = _min_point_distance(points, float(p_next[0]), float(p_next[1]))
+        if obstacles.shape[0]:
+            d_next = nearest_distance(obstacles, p_next)
             if d_next < radius_m + params.wall_gap_m and d_next < d_now:
                 return "wall gap"
         for q, margin in kept:
@@ -279,9 +283,9 @@ def body_scale(position: FloatArray, step: FloatArray, bodies: FloatArray, reach
     """
     if bodies.shape[0] == 0:
         return 1.0
-    d_now = float(np.linalg.norm(bodies - position, axis=1).min())
+    d_now = nearest_distance(bodies, position)
     for scale in (1.0, 0.5, 0.25, 0.125):
-        d_next = float(np.linalg.norm(bodies - (position + scale * step), axis=1).min())
+        d_next = nearest_distance(bodies, position + scale * step)
         if d_next >= reach_m or d_next >= d_now:
             return scale
     return 0.0
